@@ -1,0 +1,129 @@
+"""The compiled inner loop of ``Simulator.step``: one decision of ego and target dynamics with
+collision detection, for every active environment of a batch.
+
+One fused loop (numba, cached on disk) instead of ~40 numpy calls per physics sub-step: the
+planner steps hundreds of rollouts dozens of times per decision, and numpy's per-call overhead
+on arrays this small was 1.2 ms per step for 400 environments. The model is documented in
+``simulator.py``; this file only computes it.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+
+@numba.njit(cache=True, nogil=True)
+def step_kernel(
+    ego_s: np.ndarray, ego_v: np.ndarray,            # [B] in/out
+    tgt_d: np.ndarray, tgt_v: np.ndarray,            # [B, N] in/out
+    tgt_v_desired: np.ndarray, behaviour: np.ndarray,  # [B, N]
+    ego_accel: np.ndarray,                           # [B] m/s^2 of the chosen action
+    active: np.ndarray,                              # [B] bool: environments to advance
+    collided_out: np.ndarray,                        # [B] bool out
+    table_lo: np.ndarray, table_hi: np.ndarray, table_ds: float,
+    substeps: int, dt: float, ego_v_max: float, length: float,
+    conflict_s: float, zone_exit_s: float,
+    coop_trigger: float, coop_range: float, coop_commit: float,
+    coop_speed: float, coop_decel: float,
+    idm_a: float, idm_b_sqrt2: float, idm_b_max: float, idm_T: float, idm_s0: float,
+    idm_delta: float,
+) -> None:
+    n_env, n_tgt = tgt_d.shape
+    n_cells = table_lo.shape[0]
+    acc = np.empty(n_tgt)
+    delta_is_4 = idm_delta == 4.0
+    for b in range(n_env):
+        collided_out[b] = False
+        if not active[b]:
+            continue
+        for _ in range(substeps):
+            # Ego: constant acceleration over the sub-step, speed clipped to [0, v_max].
+            v0 = ego_v[b]
+            v1 = v0 + ego_accel[b] * dt
+            if v1 < 0.0:
+                v1 = 0.0
+            elif v1 > ego_v_max:
+                v1 = ego_v_max
+            s = ego_s[b] + 0.5 * (v0 + v1) * dt
+            ego_s[b] = s
+            ego_v[b] = v1
+            approaching = (conflict_s - s <= coop_trigger) and (s < zone_exit_s)
+            # Targets: IDM accelerations from the current state, then integrate.
+            for i in range(n_tgt):
+                d = tgt_d[b, i]
+                v = tgt_v[b, i]
+                v0_eff = tgt_v_desired[b, i]
+                coop = behaviour[b, i] == 0
+                if coop and approaching and d > coop_commit and d < coop_range:
+                    v0_eff = coop_speed
+                r = v / v0_eff
+                if delta_is_4:
+                    r2 = r * r
+                    free = idm_a * (1.0 - r2 * r2)
+                else:
+                    free = idm_a * (1.0 - r ** idm_delta)
+                if free < -coop_decel:
+                    free = -coop_decel
+                if i > 0:
+                    gap = d - tgt_d[b, i - 1] - length
+                    if gap < 0.1:
+                        gap = 0.1
+                    dyn = v * idm_T + v * (v - tgt_v[b, i - 1]) / idm_b_sqrt2
+                    if dyn < 0.0:
+                        dyn = 0.0
+                    s_star = idm_s0 + dyn
+                    free -= idm_a * (s_star / gap) * (s_star / gap)
+                if free < -idm_b_max:
+                    free = -idm_b_max
+                elif free > idm_a:
+                    free = idm_a
+                acc[i] = free
+            k = int(s / table_ds)
+            if k >= n_cells:
+                k = n_cells - 1
+            lo = table_lo[k]
+            hi = table_hi[k]
+            hit = False
+            for i in range(n_tgt):
+                v = tgt_v[b, i]
+                v_new = v + acc[i] * dt
+                floor = 0.0
+                if behaviour[b, i] == 0:
+                    floor = coop_speed if v >= coop_speed else v
+                if v_new < floor:
+                    v_new = floor
+                d_new = tgt_d[b, i] - 0.5 * (v + v_new) * dt
+                tgt_d[b, i] = d_new
+                tgt_v[b, i] = v_new
+                if d_new >= lo and d_new <= hi:
+                    hit = True
+            if hit:
+                collided_out[b] = True
+                break
+
+
+@numba.njit(cache=True, nogil=True)
+def observation_kernel(
+    ego_s: np.ndarray, ego_v: np.ndarray, tgt_d: np.ndarray, tgt_v: np.ndarray,
+    out: np.ndarray,                                   # [B, 2 + 2K] float32 out
+    clear_d: float, conflict_s: float, ego_scale: float, speed_scale: float,
+    distance_scale: float, absent_d: float, absent_v: float,
+) -> None:
+    n_env, n_tgt = tgt_d.shape
+    k_obs = (out.shape[1] - 2) // 2
+    for b in range(n_env):
+        out[b, 0] = (ego_s[b] - conflict_s) / ego_scale
+        out[b, 1] = ego_v[b] / speed_scale
+        # Targets are ordered front to back: skip those already past the conflict zone.
+        first = 0
+        while first < n_tgt and tgt_d[b, first] < clear_d:
+            first += 1
+        for k in range(k_obs):
+            i = first + k
+            if i < n_tgt:
+                out[b, 2 + 2 * k] = tgt_d[b, i] / distance_scale
+                out[b, 3 + 2 * k] = tgt_v[b, i] / speed_scale
+            else:
+                out[b, 2 + 2 * k] = absent_d / distance_scale
+                out[b, 3 + 2 * k] = absent_v / speed_scale

@@ -1,0 +1,105 @@
+"""Closed-loop episodes: a controller driving the ego through sampled scenarios, offline.
+
+``EpisodeResult`` holds what the paper's Table 1 counts: success (left the intersection without
+collision), score (sum of rewards) and decisions taken.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from .controller import HierarchicalController
+from .planner import Policy
+from .simulator import SimState, Simulator
+
+
+@dataclass(frozen=True)
+class EpisodeResult:
+    success: bool
+    collided: bool
+    score: float
+    decisions: int
+    policy_switches: int = 0
+    chosen: tuple[int, ...] = ()     # policy index per decision (H-control only)
+
+
+@dataclass(frozen=True)
+class Summary:
+    episodes: int
+    success_rate: float
+    avg_score: float            # over successful episodes, as in the paper (nan if none)
+    collision_rate: float
+
+    @classmethod
+    def of(cls, results: Sequence[EpisodeResult]) -> Summary:
+        n = len(results)
+        wins = [r.score for r in results if r.success]
+        return cls(
+            episodes=n,
+            success_rate=len(wins) / n if n else float("nan"),
+            avg_score=float(np.mean(wins)) if wins else float("nan"),
+            collision_rate=sum(r.collided for r in results) / n if n else float("nan"),
+        )
+
+
+def sample_initial_configurations(sim: Simulator, count: int, seed: int,
+                          p_aggressive: float = 0.5) -> SimState:
+    """``count`` initial states with each b_i drawn uniformly (the evaluation distribution)."""
+    return sim.sample_initial_state(np.random.default_rng(seed), count, p_aggressive=p_aggressive)
+
+
+def run_policy(sim: Simulator, policy: Policy, initial: SimState,
+               perception_rng: np.random.Generator | None = None) -> list[EpisodeResult]:
+    """One episode per initial state with a single policy, all episodes batched."""
+    state = initial.copy()
+    b = state.batch_size
+    active = np.ones(b, dtype=bool)
+    success = np.zeros(b, dtype=bool)
+    collided = np.zeros(b, dtype=bool)
+    while active.any():
+        seen = sim.perceive(state, perception_rng)
+        actions = policy(sim.observation(seen))
+        out = sim.step(state, actions, active)
+        success |= out.success
+        collided |= out.collided
+        active &= ~(out.terminated | out.truncated)
+    return [EpisodeResult(bool(success[i]), bool(collided[i]), float(state.score[i]),
+                          int(state.decision_index[i])) for i in range(b)]
+
+
+def run_hcontrol_episode(sim: Simulator, controller: HierarchicalController, initial: SimState,
+                         perception_rng: np.random.Generator | None = None,
+                         on_step: Callable[[SimState, int], None] | None = None,
+                         ) -> EpisodeResult:
+    """One episode (initial state of batch 1) driven by H-control."""
+    state = initial.copy()
+    controller.reset(state.target_count)
+    chosen: list[int] = []
+    while True:
+        step = controller.act(sim.perceive(state, perception_rng))
+        chosen.append(step.policy_index)
+        out = sim.step(state, np.array([step.action]))
+        if on_step is not None:
+            on_step(state, step.policy_index)
+        if out.terminated[0] or out.truncated[0]:
+            break
+    switches = sum(1 for a, b in zip(chosen, chosen[1:], strict=False) if a != b)
+    return EpisodeResult(bool(out.success[0]), bool(out.collided[0]), float(state.score[0]),
+                         int(state.decision_index[0]), switches, tuple(chosen))
+
+
+def run_hcontrol(sim: Simulator, policies: Sequence[Policy], initial: SimState, seed: int,
+                 perception_rng: np.random.Generator | None = None,
+                 progress: Callable[[int], None] | None = None) -> list[EpisodeResult]:
+    """H-control over every initial state in ``initial``; the planner's rng is seeded by ``seed``."""
+    controller = HierarchicalController(sim, policies, np.random.default_rng(seed))
+    results = []
+    for i in range(initial.batch_size):
+        results.append(run_hcontrol_episode(sim, controller, initial.take(np.array([i])),
+                                            perception_rng))
+        if progress is not None:
+            progress(1)
+    return results

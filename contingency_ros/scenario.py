@@ -1,0 +1,306 @@
+"""The left-turn scenario as typed, frozen, validated configuration.
+
+The YAML file (``scenarios/left_turn.yaml``) is the single source of every number; these
+dataclasses have no defaults of their own, so a missing field is an error, never a silent guess.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, TypeVar
+
+import yaml
+
+DEFAULT_SCENARIO_PATH = Path(__file__).with_name("scenarios") / "left_turn.yaml"
+
+
+class ScenarioError(ValueError):
+    """A scenario file or value is wrong; the message names the field and the value."""
+
+
+def _positive() -> Any:
+    return field(metadata={"gt": 0.0})
+
+
+def _nonneg() -> Any:
+    return field(metadata={"ge": 0.0})
+
+
+@dataclass(frozen=True)
+class Geometry:
+    lane_width_m: float = _positive()
+    turn_radius_m: float = _positive()
+    approach_length_m: float = _positive()
+    exit_length_m: float = _nonneg()
+
+
+@dataclass(frozen=True)
+class Vehicles:
+    length_m: float = _positive()
+    width_m: float = _positive()
+
+
+@dataclass(frozen=True)
+class Ego:
+    initial_speed_mps: float = _nonneg()
+    max_speed_mps: float = _positive()
+    accelerations_mps2: tuple[float, ...] = field(metadata={"min_len": 2})
+
+
+@dataclass(frozen=True)
+class Idm:
+    max_acceleration_mps2: float = _positive()
+    comfortable_deceleration_mps2: float = _positive()
+    max_deceleration_mps2: float = _positive()
+    time_headway_s: float = _nonneg()
+    minimum_gap_m: float = _nonneg()
+    acceleration_exponent: float = _positive()
+
+
+@dataclass(frozen=True)
+class Cooperative:
+    ego_trigger_distance_m: float = _positive()
+    yield_range_m: float = _positive()
+    commit_distance_m: float = _nonneg()
+    yield_speed_mps: float = _positive()
+    yield_deceleration_mps2: float = _positive()
+
+
+@dataclass(frozen=True)
+class Targets:
+    count: int = field(metadata={"ge": 1})
+    desired_speed_min_mps: float = _positive()
+    desired_speed_max_mps: float = _positive()
+    first_distance_min_m: float = field()
+    first_distance_max_m: float = field()
+    time_headway_min_s: float = _positive()
+    time_headway_max_s: float = _positive()
+    idm: Idm = field()
+    cooperative: Cooperative = field()
+
+
+@dataclass(frozen=True)
+class Timing:
+    physics_dt_s: float = _positive()
+    decision_dt_s: float = _positive()
+    max_decisions: int = field(metadata={"ge": 1})
+
+    @property
+    def substeps(self) -> int:
+        return int(round(self.decision_dt_s / self.physics_dt_s))
+
+
+@dataclass(frozen=True)
+class Reward:
+    collision: float = field()
+    step: float = field()
+
+
+@dataclass(frozen=True)
+class Observation:
+    targets_observed: int = field(metadata={"ge": 1})
+    ego_progress_scale_m: float = _positive()
+    speed_scale_mps: float = _positive()
+    target_distance_scale_m: float = _positive()
+    absent_target_distance_m: float = _positive()
+    target_speed_noise_std_mps: float = _nonneg()
+
+    @property
+    def size(self) -> int:
+        """Length of the observation vector: ego (progress, speed) + K targets (distance, speed)."""
+        return 2 + 2 * self.targets_observed
+
+
+@dataclass(frozen=True)
+class BeliefConfig:
+    speed_tolerance_mps: float = _positive()
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    samples: int = field(metadata={"ge": 1})
+    horizon_decisions: int = field(metadata={"ge": 1})
+
+
+@dataclass(frozen=True)
+class Scenario:
+    scenario_version: int = field(metadata={"ge": 1})
+    geometry: Geometry = field()
+    vehicles: Vehicles = field()
+    ego: Ego = field()
+    targets: Targets = field()
+    timing: Timing = field()
+    reward: Reward = field()
+    observation: Observation = field()
+    belief: BeliefConfig = field()
+    planner: PlannerConfig = field()
+
+    def __post_init__(self) -> None:
+        _check_cross_fields(self)
+
+    def to_dict(self) -> dict[str, Any]:
+        return _to_plain(self)  # type: ignore[no-any-return]
+
+    def digest(self) -> str:
+        """SHA-256 of the canonical JSON of every value: what a checkpoint was trained on."""
+        text = json.dumps(self.to_dict(), sort_keys=True, separators=(",", ":"))
+        return hashlib.sha256(text.encode()).hexdigest()
+
+    def replace(self, **changes: Any) -> Scenario:
+        """A copy with dotted-path changes, validated: ``replace(**{"targets.count": 12})``."""
+        data = self.to_dict()
+        for dotted, value in changes.items():
+            node = data
+            *parents, leaf = dotted.split(".")
+            for key in parents:
+                if key not in node or not isinstance(node[key], dict):
+                    raise ScenarioError(f"unknown scenario field '{dotted}'")
+                node = node[key]
+            if leaf not in node:
+                raise ScenarioError(f"unknown scenario field '{dotted}'")
+            node[leaf] = value
+        return scenario_from_dict(data)
+
+
+def _check_cross_fields(s: Scenario) -> None:
+    def bad(name: str, value: object, why: str) -> ScenarioError:
+        return ScenarioError(f"scenario field '{name}' = {value!r}: {why}")
+
+    ratio = s.timing.decision_dt_s / s.timing.physics_dt_s
+    if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+        raise bad("timing.decision_dt_s", s.timing.decision_dt_s,
+                  f"must be a whole multiple of timing.physics_dt_s = {s.timing.physics_dt_s}")
+    if s.targets.desired_speed_max_mps < s.targets.desired_speed_min_mps:
+        raise bad("targets.desired_speed_max_mps", s.targets.desired_speed_max_mps,
+                  "must be >= targets.desired_speed_min_mps")
+    if s.targets.first_distance_max_m < s.targets.first_distance_min_m:
+        raise bad("targets.first_distance_max_m", s.targets.first_distance_max_m,
+                  "must be >= targets.first_distance_min_m")
+    if s.targets.time_headway_max_s < s.targets.time_headway_min_s:
+        raise bad("targets.time_headway_max_s", s.targets.time_headway_max_s,
+                  "must be >= targets.time_headway_min_s")
+    min_gap = s.targets.time_headway_min_s * s.targets.desired_speed_min_mps
+    if min_gap <= s.vehicles.length_m:
+        raise bad("targets.time_headway_min_s", s.targets.time_headway_min_s,
+                  f"spawns overlapping targets: headway x min speed = {min_gap:.1f} m "
+                  f"<= vehicle length {s.vehicles.length_m} m")
+    if s.targets.cooperative.yield_speed_mps >= s.targets.desired_speed_min_mps:
+        raise bad("targets.cooperative.yield_speed_mps", s.targets.cooperative.yield_speed_mps,
+                  "must be below targets.desired_speed_min_mps, or cooperative targets never slow")
+    if s.ego.initial_speed_mps > s.ego.max_speed_mps:
+        raise bad("ego.initial_speed_mps", s.ego.initial_speed_mps, "must be <= ego.max_speed_mps")
+    accels = s.ego.accelerations_mps2
+    if len(set(accels)) != len(accels):
+        raise bad("ego.accelerations_mps2", list(accels), "values must be distinct")
+    if s.geometry.turn_radius_m <= s.geometry.lane_width_m:
+        raise bad("geometry.turn_radius_m", s.geometry.turn_radius_m,
+                  f"must exceed geometry.lane_width_m = {s.geometry.lane_width_m} so that the "
+                  "turn crosses the oncoming lane")
+    if s.observation.targets_observed > s.targets.count:
+        raise bad("observation.targets_observed", s.observation.targets_observed,
+                  f"must be <= targets.count = {s.targets.count}")
+
+
+def _to_plain(obj: Any) -> Any:
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return {f.name: _to_plain(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+    if isinstance(obj, tuple):
+        return [_to_plain(v) for v in obj]
+    return obj
+
+
+T = TypeVar("T")
+
+
+def _coerce(tp: Any, value: Any, name: str) -> Any:
+    def bad(why: str) -> ScenarioError:
+        return ScenarioError(f"scenario field '{name}' = {value!r}: {why}")
+
+    if dataclasses.is_dataclass(tp):
+        if not isinstance(value, dict):
+            raise bad("expected a mapping of fields")
+        return _build(tp, value, name)  # type: ignore[arg-type]
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise bad("expected true or false")
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise bad("expected a whole number")
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise bad("expected a number")
+        if not math.isfinite(value):
+            raise bad("expected a finite number")
+        return float(value)
+    origin = typing.get_origin(tp)
+    if origin is tuple:
+        (item_tp, _ellipsis) = typing.get_args(tp)
+        if not isinstance(value, (list, tuple)):
+            raise bad("expected a list")
+        return tuple(_coerce(item_tp, v, f"{name}[{i}]") for i, v in enumerate(value))
+    if isinstance(tp, types.UnionType):  # pragma: no cover - no optional fields yet
+        raise bad("unsupported field type")
+    raise bad(f"unsupported field type {tp}")  # pragma: no cover
+
+
+def _check_bounds(f: dataclasses.Field[Any], value: Any, name: str) -> None:
+    meta = f.metadata
+    if "gt" in meta and not value > meta["gt"]:
+        raise ScenarioError(f"scenario field '{name}' = {value!r}: must be > {meta['gt']}")
+    if "ge" in meta and not value >= meta["ge"]:
+        raise ScenarioError(f"scenario field '{name}' = {value!r}: must be >= {meta['ge']}")
+    if "min_len" in meta and len(value) < meta["min_len"]:
+        raise ScenarioError(
+            f"scenario field '{name}' = {list(value)!r}: needs at least {meta['min_len']} values")
+
+
+def _build(cls: type[T], data: dict[str, Any], prefix: str) -> T:
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    unknown = sorted(set(data) - set(fields))
+    if unknown:
+        where = f"'{prefix}'" if prefix else "the top level"
+        raise ScenarioError(
+            f"unknown scenario field(s) {', '.join(repr(prefix + '.' + u if prefix else u) for u in unknown)}"
+            f" in {where}; known: {', '.join(fields)}")
+    kwargs: dict[str, Any] = {}
+    for fname, f in fields.items():
+        name = f"{prefix}.{fname}" if prefix else fname
+        if fname not in data:
+            raise ScenarioError(f"scenario field '{name}' is missing")
+        value = _coerce(hints[fname], data[fname], name)
+        _check_bounds(f, value, name)
+        kwargs[fname] = value
+    return cls(**kwargs)
+
+
+def scenario_from_dict(data: Any) -> Scenario:
+    if not isinstance(data, dict):
+        raise ScenarioError(f"a scenario must be a mapping of fields, got {type(data).__name__}")
+    return _build(Scenario, data, "")
+
+
+def load_scenario(path: str | Path | None = None) -> Scenario:
+    """Load and validate a scenario YAML file (the packaged left turn when ``path`` is None)."""
+    p = Path(path) if path is not None else DEFAULT_SCENARIO_PATH
+    try:
+        text = p.read_text()
+    except OSError as exc:
+        raise ScenarioError(f"cannot read scenario file {str(p)!r}: {exc.strerror}") from exc
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ScenarioError(f"scenario file {str(p)!r} is not valid YAML: {exc}") from exc
+    try:
+        return scenario_from_dict(data)
+    except ScenarioError as exc:
+        raise ScenarioError(f"{p}: {exc}") from exc

@@ -1,0 +1,114 @@
+"""Hand-written policies over the observation vector: references for tests and benchmarks.
+
+Each is a ``Policy``: observations [B, obs] -> action indices [B]. They read only what a learned
+policy reads (the observation), through the scenario's feature scales.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .simulator import Simulator
+
+
+@dataclass(frozen=True)
+class _Features:
+    """Decodes observation vectors back to metres and metres per second."""
+
+    ego_progress_scale_m: float
+    speed_scale_mps: float
+    distance_scale_m: float
+    conflict_s_m: float
+
+    @classmethod
+    def of(cls, sim: Simulator) -> _Features:
+        o = sim.scenario.observation
+        return cls(o.ego_progress_scale_m, o.speed_scale_mps, o.target_distance_scale_m,
+                   sim.path.conflict_s_m)
+
+    def ego(self, obs: NDArray[np.float32]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        s = obs[:, 0].astype(np.float64) * self.ego_progress_scale_m + self.conflict_s_m
+        return s, obs[:, 1].astype(np.float64) * self.speed_scale_mps
+
+    def targets(self, obs: NDArray[np.float32]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        d = obs[:, 2::2].astype(np.float64) * self.distance_scale_m
+        return d, obs[:, 3::2].astype(np.float64) * self.speed_scale_mps
+
+
+class ConstantPolicy:
+    """Always the same action (e.g. full throttle: "go")."""
+
+    def __init__(self, action_index: int) -> None:
+        self.action_index = int(action_index)
+
+    def __call__(self, obs: NDArray[np.float32]) -> NDArray[np.int64]:
+        return np.full(obs.shape[0], self.action_index, dtype=np.int64)
+
+
+def go_policy(sim: Simulator) -> ConstantPolicy:
+    """Full acceleration whatever the traffic: collides whenever a target is in the way."""
+    return ConstantPolicy(int(np.argmax(sim.accelerations_mps2)))
+
+
+class StopBeforeConflictPolicy:
+    """Brakes so as to stand still before the conflict zone, and stays there: never collides
+    (targets keep to their lane), never succeeds."""
+
+    def __init__(self, sim: Simulator, margin_m: float = 0.5) -> None:
+        self._f = _Features.of(sim)
+        self._accels = sim.accelerations_mps2
+        self._stop_s = sim.table.zone_enter_s_m - margin_m
+        self._dt = sim.scenario.timing.decision_dt_s
+
+    def __call__(self, obs: NDArray[np.float32]) -> NDArray[np.int64]:
+        s, v = self._f.ego(obs)
+        return _brake_to_stop_before(s, v, self._stop_s, self._accels, self._dt)
+
+
+def _brake_to_stop_before(s: NDArray[np.float64], v: NDArray[np.float64], stop_s: float,
+                          accels: NDArray[np.float64], dt: float) -> NDArray[np.int64]:
+    """The gentlest action after which full braking still stops before ``stop_s``."""
+    hardest = float(accels.min())
+    room = stop_s - s                                                       # [B]
+    v1 = np.maximum(v[:, None] + accels[None, :] * dt, 0.0)                 # [B, A]
+    travelled = 0.5 * (v[:, None] + v1) * dt
+    stopping = v1 ** 2 / (2.0 * -hardest)
+    ok = travelled + stopping <= room[:, None]
+    # Among admissible actions, the largest acceleration; none admissible -> hardest braking.
+    score = np.where(ok, accels[None, :], -np.inf)
+    best = np.argmax(score, axis=1)
+    return np.where(ok.any(axis=1), best, int(np.argmin(accels))).astype(np.int64)
+
+
+class GapAcceptancePolicy:
+    """Goes when every observed target either clears the conflict zone before the ego enters it
+    or reaches it at least ``gap_s`` after the ego has left it (at constant speeds); otherwise
+    brakes to wait before the zone. Once inside the zone it commits at full acceleration."""
+
+    def __init__(self, sim: Simulator, gap_s: float) -> None:
+        self._f = _Features.of(sim)
+        self._accels = sim.accelerations_mps2
+        self._dt = sim.scenario.timing.decision_dt_s
+        self._enter_s = sim.table.zone_enter_s_m
+        self._exit_s = sim.table.zone_exit_s_m
+        self._front_d = float(np.max(sim.table.d_hi_m[np.isfinite(sim.table.d_hi_m)]))
+        self._clear_d = sim.table.clear_d_m
+        self._go = int(np.argmax(self._accels))
+        self.gap_s = float(gap_s)
+
+    def __call__(self, obs: NDArray[np.float32]) -> NDArray[np.int64]:
+        s, v = self._f.ego(obs)
+        d, vt = self._f.targets(obs)
+        vt = np.maximum(vt, 0.1)
+        v_ego = np.maximum(v, 1.0)[:, None]
+        t_ego_enter = np.maximum(self._enter_s - s, 0.0)[:, None] / v_ego
+        t_ego_exit = np.maximum(self._exit_s - s, 0.0)[:, None] / v_ego
+        t_target_arrive = (d - self._front_d) / vt
+        t_target_gone = (d - self._clear_d) / vt
+        safe = (t_target_gone < t_ego_enter) | (t_target_arrive > t_ego_exit + self.gap_s)
+        go = safe.all(axis=1) | (s >= self._enter_s)
+        wait = _brake_to_stop_before(s, v, self._enter_s - 0.5, self._accels, self._dt)
+        return np.where(go, self._go, wait).astype(np.int64)

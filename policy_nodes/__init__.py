@@ -1,0 +1,1 @@
+"""rclpy shell: see DESIGN.md."""
