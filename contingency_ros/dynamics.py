@@ -13,6 +13,23 @@ import numba
 import numpy as np
 
 
+STEP_PARAMS = (
+    "table_ds", "substeps", "dt", "ego_v_max", "length", "conflict_s", "zone_exit_s",
+    "coop_trigger", "coop_range", "coop_commit", "coop_speed", "coop_decel", "idm_a",
+    "idm_b_sqrt2", "idm_b_max", "idm_T", "idm_s0", "idm_delta",
+)
+
+
+def pack_step_params(**values: float) -> np.ndarray:
+    """The kernel's constants as one float64 array, in ``STEP_PARAMS`` order (one argument
+    instead of eighteen keeps the per-call overhead down)."""
+    missing = set(STEP_PARAMS) - set(values)
+    extra = set(values) - set(STEP_PARAMS)
+    if missing or extra:
+        raise ValueError(f"step params: missing {sorted(missing)}, unknown {sorted(extra)}")
+    return np.array([float(values[k]) for k in STEP_PARAMS])
+
+
 @numba.njit(cache=True, nogil=True)
 def step_kernel(
     ego_s: np.ndarray, ego_v: np.ndarray,            # [B] in/out
@@ -21,14 +38,16 @@ def step_kernel(
     ego_accel: np.ndarray,                           # [B] m/s^2 of the chosen action
     active: np.ndarray,                              # [B] bool: environments to advance
     collided_out: np.ndarray,                        # [B] bool out
-    table_lo: np.ndarray, table_hi: np.ndarray, table_ds: float,
-    substeps: int, dt: float, ego_v_max: float, length: float,
-    conflict_s: float, zone_exit_s: float,
-    coop_trigger: float, coop_range: float, coop_commit: float,
-    coop_speed: float, coop_decel: float,
-    idm_a: float, idm_b_sqrt2: float, idm_b_max: float, idm_T: float, idm_s0: float,
-    idm_delta: float,
+    table_lo: np.ndarray, table_hi: np.ndarray,      # conflict table cells
+    params: np.ndarray,                              # see ``pack_step_params``
 ) -> None:
+    (table_ds, substeps_f, dt, ego_v_max, length, conflict_s, zone_exit_s, coop_trigger,
+     coop_range, coop_commit, coop_speed, coop_decel, idm_a, idm_b_sqrt2, idm_b_max, idm_T,
+     idm_s0, idm_delta) = (params[0], params[1], params[2], params[3], params[4], params[5],
+                           params[6], params[7], params[8], params[9], params[10], params[11],
+                           params[12], params[13], params[14], params[15], params[16],
+                           params[17])
+    substeps = int(substeps_f)
     n_env, n_tgt = tgt_d.shape
     n_cells = table_lo.shape[0]
     acc = np.empty(n_tgt)

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .controller import HierarchicalController
-from .planner import Policy
+from .planner import ContingencyPlanner, Policy
 from .simulator import SimState, Simulator
 
 
@@ -93,9 +93,10 @@ def run_hcontrol_episode(sim: Simulator, controller: HierarchicalController, ini
 
 def run_hcontrol(sim: Simulator, policies: Sequence[Policy], initial: SimState, seed: int,
                  perception_rng: np.random.Generator | None = None,
-                 progress: Callable[[int], None] | None = None) -> list[EpisodeResult]:
+                 progress: Callable[[int], None] | None = None,
+                 planner: ContingencyPlanner | None = None) -> list[EpisodeResult]:
     """H-control over every initial state in ``initial``; the planner's rng is seeded by ``seed``."""
-    controller = HierarchicalController(sim, policies, np.random.default_rng(seed))
+    controller = HierarchicalController(sim, policies, np.random.default_rng(seed), planner)
     results = []
     for i in range(initial.batch_size):
         results.append(run_hcontrol_episode(sim, controller, initial.take(np.array([i])),

@@ -62,19 +62,25 @@ class ContingencyPlanner:
         n_pol, n_cfg = len(policies), mu.shape[0]
         batch = state.repeat(n_pol * n_cfg)
         batch.behaviour[:] = np.tile(mu, (n_pol, 1))
-        active = np.ones(n_pol * n_cfg, dtype=bool)
+        rows = np.arange(n_pol * n_cfg)          # rollout id of each row still in the batch
         collided = np.zeros(n_pol * n_cfg, dtype=bool)
-        actions = np.zeros(n_pol * n_cfg, dtype=np.int64)
         steps = 0
-        while steps < self.horizon_decisions and active.any():
+        while steps < self.horizon_decisions and rows.size:
             obs = sim.observation(batch)
+            # Rows stay sorted by rollout id, so each policy owns one contiguous segment.
+            bounds = np.searchsorted(rows, np.arange(n_pol + 1) * n_cfg)
+            actions = np.empty(rows.size, dtype=np.int64)
             for p, policy in enumerate(policies):
-                part = slice(p * n_cfg, (p + 1) * n_cfg)
-                if active[part].any():
-                    actions[part] = policy(obs[part])
-            out = sim.step(batch, actions, active)
-            collided |= out.collided
-            active &= ~(out.terminated | out.truncated) & ~sim.passed_intersection(batch)
+                lo, hi = int(bounds[p]), int(bounds[p + 1])
+                if hi > lo:
+                    actions[lo:hi] = policy(obs[lo:hi])
+            out = sim.step(batch, actions)
+            collided[rows[out.collided]] = True
+            keep = ~(out.terminated | out.truncated | sim.passed_intersection(batch))
+            if not keep.all():
+                # Finished rollouts leave the batch: the rest step on fewer rows.
+                batch = batch.take(keep)
+                rows = rows[keep]
             steps += 1
         per_policy = collided.reshape(n_pol, n_cfg).astype(np.float64)
         return per_policy @ weights / weights.sum(), steps

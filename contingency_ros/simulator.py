@@ -20,7 +20,7 @@ from dataclasses import dataclass, fields
 import numpy as np
 from numpy.typing import NDArray
 
-from .dynamics import observation_kernel, step_kernel
+from .dynamics import observation_kernel, pack_step_params, step_kernel
 from .geometry import ConflictTable, EgoPath
 from .scenario import Scenario
 
@@ -97,10 +97,20 @@ class Simulator:
         self.accelerations_mps2 = np.asarray(scenario.ego.accelerations_mps2, dtype=np.float64)
         self.n_actions = int(self.accelerations_mps2.size)
         self.observation_size = scenario.observation.size
-        self._dt = scenario.timing.physics_dt_s
-        self._substeps = scenario.timing.substeps
         idm = scenario.targets.idm
-        self._sqrt_ab = 2.0 * np.sqrt(idm.max_acceleration_mps2 * idm.comfortable_deceleration_mps2)
+        coop = scenario.targets.cooperative
+        self._step_params = pack_step_params(
+            table_ds=self.table.ds_m, substeps=scenario.timing.substeps,
+            dt=scenario.timing.physics_dt_s, ego_v_max=scenario.ego.max_speed_mps,
+            length=scenario.vehicles.length_m, conflict_s=self.path.conflict_s_m,
+            zone_exit_s=self.table.zone_exit_s_m, coop_trigger=coop.ego_trigger_distance_m,
+            coop_range=coop.yield_range_m, coop_commit=coop.commit_distance_m,
+            coop_speed=coop.yield_speed_mps, coop_decel=coop.yield_deceleration_mps2,
+            idm_a=idm.max_acceleration_mps2,
+            idm_b_sqrt2=2.0 * np.sqrt(idm.max_acceleration_mps2
+                                      * idm.comfortable_deceleration_mps2),
+            idm_b_max=idm.max_deceleration_mps2, idm_T=idm.time_headway_s,
+            idm_s0=idm.minimum_gap_m, idm_delta=idm.acceleration_exponent)
 
     # ----------------------------------------------------------------------------- episodes
     def sample_initial_state(self, rng: np.random.Generator, batch_size: int = 1,
@@ -165,19 +175,10 @@ class Simulator:
             raise ValueError(f"action indices must be in [0, {self.n_actions}), got "
                              f"{action.min()}..{action.max()}")
         collided = np.zeros(b, dtype=bool)
-        coop = sc.targets.cooperative
-        idm = sc.targets.idm
         step_kernel(
             state.ego_s_m, state.ego_v_mps, state.target_d_m, state.target_v_mps,
             state.target_desired_v_mps, state.behaviour, self.accelerations_mps2[action],
-            act, collided, self.table.d_lo_m, self.table.d_hi_m, self.table.ds_m,
-            self._substeps, self._dt, sc.ego.max_speed_mps, sc.vehicles.length_m,
-            self.path.conflict_s_m, self.table.zone_exit_s_m,
-            coop.ego_trigger_distance_m, coop.yield_range_m, coop.commit_distance_m,
-            coop.yield_speed_mps, coop.yield_deceleration_mps2,
-            idm.max_acceleration_mps2, self._sqrt_ab, idm.max_deceleration_mps2,
-            idm.time_headway_s, idm.minimum_gap_m, idm.acceleration_exponent,
-        )
+            act, collided, self.table.d_lo_m, self.table.d_hi_m, self._step_params)
         state.decision_index += act
         success = act & (~collided) & (state.ego_s_m >= self.path.goal_s_m)
         terminated = collided | success

@@ -1,0 +1,20 @@
+#!/usr/bin/env bash
+# Creates (or refreshes) the project's virtual environment in .venv with everything the
+# library, the ROS 2 nodes, the tests and the benchmarks need. Idempotent; prints little.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+PY=${PYTHON:-python3}
+if [ ! -x .venv/bin/python ]; then
+  "$PY" -m venv .venv
+fi
+stamp=.venv/.installed-$(cat setup.py | sha256sum | cut -c1-16)
+if [ ! -f "$stamp" ]; then
+  echo "setting up .venv (first run: about 2 minutes)..." >&2
+  .venv/bin/python -m pip install -q --upgrade pip 2>&1 | grep -v 'is ignored' >&2 || true
+  # torch is pinned to the CPU build on local disk; an unpinned torch pulls a CUDA build.
+  .venv/bin/python -m pip install -q -e '.[ros,test,bench]' 2>&1 | grep -v 'is ignored' >&2 || true
+  .venv/bin/python -c "import contingency_ros, torch, numba, rclpy" || {
+    echo "setup failed: see pip output above" >&2; exit 1; }
+  rm -f .venv/.installed-*
+  touch "$stamp"
+fi
