@@ -1,7 +1,6 @@
 """ament_python package contingency_ros (also pip-installable)."""
 
 import glob
-import os
 
 from setuptools import find_packages, setup
 
@@ -55,6 +54,8 @@ setup(
     entry_points={
         "console_scripts": [
             "contingency-demo = contingency_ros.cli.demo:main",
+            "contingency-train = contingency_ros.cli.train:main",
+            "contingency-eval = contingency_ros.cli.eval:main",
         ],
     },
 )

@@ -25,22 +25,22 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 os.environ.setdefault("MKL_NUM_THREADS", "1")
 
-import argparse  # noqa: E402
-import json  # noqa: E402
-import sys  # noqa: E402
-import time  # noqa: E402
-from collections.abc import Sequence  # noqa: E402
+import argparse
+import json
+import sys
+import time
+from collections.abc import Sequence
 
-import numpy as np  # noqa: E402
-import torch  # noqa: E402
-from tqdm import tqdm as _tqdm  # noqa: E402
+import numpy as np
+import torch
+from tqdm import tqdm as _tqdm
 
-from contingency_ros.belief import Belief, sample_configurations, update_belief  # noqa: E402
-from contingency_ros.planner import ContingencyPlanner, Policy  # noqa: E402
-from contingency_ros.qnetwork import GreedyQPolicy, QNetwork  # noqa: E402
-from contingency_ros.scenario import load_scenario  # noqa: E402
-from contingency_ros.scripted import GapAcceptancePolicy  # noqa: E402
-from contingency_ros.simulator import SimState, Simulator  # noqa: E402
+from contingency_ros.belief import Belief, sample_configurations, update_belief
+from contingency_ros.planner import ContingencyPlanner, Policy
+from contingency_ros.qnetwork import GreedyQPolicy, QNetwork
+from contingency_ros.scenario import load_scenario
+from contingency_ros.scripted import GapAcceptancePolicy
+from contingency_ros.simulator import SimState, Simulator
 
 
 def tqdm(it, **kw):  # type: ignore[no-untyped-def]
@@ -157,7 +157,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if chosen != int(np.flatnonzero(rates <= rates.min() + 1e-12)[0]):
             print("WARNING: loop baseline chose differently", file=sys.stderr)
     lp50, lp99, lmean = percentiles(looped)
-    bp50, bp99, bmean = percentiles(batched)
+    _, _, bmean = percentiles(batched)
     speedup = lmean / bmean
     rows.append(("loop baseline M=200", lp50, lp99, lmean,
                  f"{len(looped)} states; batched on same: mean {bmean:.2f} ms"))

@@ -57,7 +57,7 @@ class Belief:
     def probabilities(self) -> NDArray[np.float64]:
         """Marginals [N, 2]: p(b_i = b)."""
         s = self.support.astype(np.float64)
-        return s / s.sum(axis=1, keepdims=True)  # type: ignore[no-any-return]
+        return s / s.sum(axis=1, keepdims=True)
 
     def p_aggressive(self) -> NDArray[np.float64]:
         return self.probabilities()[:, AGGRESSIVE]

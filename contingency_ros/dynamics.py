@@ -12,10 +12,10 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-
 STEP_PARAMS = (
     "table_ds", "substeps", "dt", "ego_v_max", "length", "conflict_s", "zone_exit_s",
-    "coop_trigger", "coop_range", "coop_commit", "coop_speed", "coop_decel", "idm_a",
+    "coop_trigger", "coop_ego_min_speed", "coop_range", "coop_commit", "coop_speed",
+    "coop_decel", "idm_a",
     "idm_b_sqrt2", "idm_b_max", "idm_T", "idm_s0", "idm_delta",
 )
 
@@ -42,11 +42,11 @@ def step_kernel(
     params: np.ndarray,                              # see ``pack_step_params``
 ) -> None:
     (table_ds, substeps_f, dt, ego_v_max, length, conflict_s, zone_exit_s, coop_trigger,
-     coop_range, coop_commit, coop_speed, coop_decel, idm_a, idm_b_sqrt2, idm_b_max, idm_T,
-     idm_s0, idm_delta) = (params[0], params[1], params[2], params[3], params[4], params[5],
-                           params[6], params[7], params[8], params[9], params[10], params[11],
-                           params[12], params[13], params[14], params[15], params[16],
-                           params[17])
+     coop_ego_min_speed, coop_range, coop_commit, coop_speed, coop_decel, idm_a, idm_b_sqrt2,
+     idm_b_max, idm_T, idm_s0, idm_delta) = (
+        params[0], params[1], params[2], params[3], params[4], params[5], params[6], params[7],
+        params[8], params[9], params[10], params[11], params[12], params[13], params[14],
+        params[15], params[16], params[17], params[18])
     substeps = int(substeps_f)
     n_env, n_tgt = tgt_d.shape
     n_cells = table_lo.shape[0]
@@ -67,7 +67,8 @@ def step_kernel(
             s = ego_s[b] + 0.5 * (v0 + v1) * dt
             ego_s[b] = s
             ego_v[b] = v1
-            approaching = (conflict_s - s <= coop_trigger) and (s < zone_exit_s)
+            approaching = (conflict_s - s <= coop_trigger) and (s < zone_exit_s) and (
+                v1 >= coop_ego_min_speed)
             # Targets: IDM accelerations from the current state, then integrate.
             for i in range(n_tgt):
                 d = tgt_d[b, i]

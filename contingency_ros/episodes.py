@@ -6,6 +6,7 @@ collision), score (sum of rewards) and decisions taken.
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -86,7 +87,7 @@ def run_hcontrol_episode(sim: Simulator, controller: HierarchicalController, ini
             on_step(state, step.policy_index)
         if out.terminated[0] or out.truncated[0]:
             break
-    switches = sum(1 for a, b in zip(chosen, chosen[1:], strict=False) if a != b)
+    switches = sum(1 for a, b in itertools.pairwise(chosen) if a != b)
     return EpisodeResult(bool(out.success[0]), bool(out.collided[0]), float(state.score[0]),
                          int(state.decision_index[0]), switches, tuple(chosen))
 
@@ -94,8 +95,9 @@ def run_hcontrol_episode(sim: Simulator, controller: HierarchicalController, ini
 def run_hcontrol(sim: Simulator, policies: Sequence[Policy], initial: SimState, seed: int,
                  perception_rng: np.random.Generator | None = None,
                  progress: Callable[[int], None] | None = None,
-                 planner: ContingencyPlanner | None = None) -> list[EpisodeResult]:
-    """H-control over every initial state in ``initial``; the planner's rng is seeded by ``seed``."""
+                 planner: ContingencyPlanner | None = None,
+                 ) -> list[EpisodeResult]:
+    """H-control over every initial state in ``initial``; the planner's rng is seeded by seed."""
     controller = HierarchicalController(sim, policies, np.random.default_rng(seed), planner)
     results = []
     for i in range(initial.batch_size):

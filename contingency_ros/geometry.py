@@ -194,7 +194,7 @@ class ConflictTable:
     def build(cls, scenario: Scenario, ds_m: float = 0.02) -> ConflictTable:
         path = EgoPath.from_scenario(scenario)
         length, width = scenario.vehicles.length_m, scenario.vehicles.width_m
-        n_points = int(math.ceil(path.goal_s_m / ds_m)) + 2
+        n_points = math.ceil(path.goal_s_m / ds_m) + 2
         lo = np.full(n_points, np.inf)
         hi = np.full(n_points, -np.inf)
         for k in range(n_points):
@@ -221,4 +221,4 @@ class ConflictTable:
         k = np.clip((ego_s_m / self.ds_m).astype(np.int64), 0, self.d_lo_m.size - 1)
         lo = self.d_lo_m[k][:, None]
         hi = self.d_hi_m[k][:, None]
-        return (target_d_m >= lo) & (target_d_m <= hi)  # type: ignore[no-any-return]
+        return (target_d_m >= lo) & (target_d_m <= hi)

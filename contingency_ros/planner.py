@@ -83,7 +83,8 @@ class ContingencyPlanner:
                 rows = rows[keep]
             steps += 1
         per_policy = collided.reshape(n_pol, n_cfg).astype(np.float64)
-        return per_policy @ weights / weights.sum(), steps
+        # Clipped: a weighted mean of 0/1 outcomes, without float round-off past 1.
+        return np.clip(per_policy @ weights / weights.sum(), 0.0, 1.0), steps
 
     def decide(self, state: SimState, belief: Belief, policies: Sequence[Policy],
                rng: np.random.Generator) -> PlannerDecision:

@@ -37,7 +37,7 @@ class QNetwork(nn.Module):
         self.layers = nn.Sequential(*layers)
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.layers(obs)  # type: ignore[no-any-return]
+        return self.layers(obs)
 
 
 def linear_weights(state_dict: Mapping[str, torch.Tensor]) -> list[tuple[NDArray[np.float32],

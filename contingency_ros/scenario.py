@@ -25,76 +25,73 @@ class ScenarioError(ValueError):
     """A scenario file or value is wrong; the message names the field and the value."""
 
 
-def _positive() -> Any:
-    return field(metadata={"gt": 0.0})
-
-
-def _nonneg() -> Any:
-    return field(metadata={"ge": 0.0})
+_GT0 = {"gt": 0.0}   # field metadata: value must be > 0
+_GE0 = {"ge": 0.0}   # field metadata: value must be >= 0
 
 
 @dataclass(frozen=True)
 class Geometry:
-    lane_width_m: float = _positive()
-    turn_radius_m: float = _positive()
-    approach_length_m: float = _positive()
-    exit_length_m: float = _nonneg()
+    lane_width_m: float = field(metadata=_GT0)
+    turn_radius_m: float = field(metadata=_GT0)
+    approach_length_m: float = field(metadata=_GT0)
+    exit_length_m: float = field(metadata=_GE0)
 
 
 @dataclass(frozen=True)
 class Vehicles:
-    length_m: float = _positive()
-    width_m: float = _positive()
+    length_m: float = field(metadata=_GT0)
+    width_m: float = field(metadata=_GT0)
 
 
 @dataclass(frozen=True)
 class Ego:
-    initial_speed_mps: float = _nonneg()
-    max_speed_mps: float = _positive()
+    initial_speed_mps: float = field(metadata=_GE0)
+    max_speed_mps: float = field(metadata=_GT0)
     accelerations_mps2: tuple[float, ...] = field(metadata={"min_len": 2})
 
 
 @dataclass(frozen=True)
 class Idm:
-    max_acceleration_mps2: float = _positive()
-    comfortable_deceleration_mps2: float = _positive()
-    max_deceleration_mps2: float = _positive()
-    time_headway_s: float = _nonneg()
-    minimum_gap_m: float = _nonneg()
-    acceleration_exponent: float = _positive()
+    max_acceleration_mps2: float = field(metadata=_GT0)
+    comfortable_deceleration_mps2: float = field(metadata=_GT0)
+    max_deceleration_mps2: float = field(metadata=_GT0)
+    time_headway_s: float = field(metadata=_GE0)
+    minimum_gap_m: float = field(metadata=_GE0)
+    acceleration_exponent: float = field(metadata=_GT0)
 
 
 @dataclass(frozen=True)
 class Cooperative:
-    ego_trigger_distance_m: float = _positive()
-    yield_range_m: float = _positive()
-    commit_distance_m: float = _nonneg()
-    yield_speed_mps: float = _positive()
-    yield_deceleration_mps2: float = _positive()
+    ego_trigger_distance_m: float = field(metadata=_GT0)
+    ego_min_speed_mps: float = field(metadata=_GE0)
+    yield_range_m: float = field(metadata=_GT0)
+    commit_distance_m: float = field()   # may be negative: yields until past the conflict point
+    yield_speed_mps: float = field(metadata=_GT0)
+    yield_deceleration_mps2: float = field(metadata=_GT0)
 
 
 @dataclass(frozen=True)
 class Targets:
     count: int = field(metadata={"ge": 1})
-    desired_speed_min_mps: float = _positive()
-    desired_speed_max_mps: float = _positive()
+    desired_speed_min_mps: float = field(metadata=_GT0)
+    desired_speed_max_mps: float = field(metadata=_GT0)
     first_distance_min_m: float = field()
     first_distance_max_m: float = field()
-    time_headway_min_s: float = _positive()
-    time_headway_max_s: float = _positive()
+    time_headway_min_s: float = field(metadata=_GT0)
+    time_headway_max_s: float = field(metadata=_GT0)
     idm: Idm = field()
     cooperative: Cooperative = field()
 
 
 @dataclass(frozen=True)
 class Timing:
-    physics_dt_s: float = _positive()
-    decision_dt_s: float = _positive()
+    physics_dt_s: float = field(metadata=_GT0)
+    decision_dt_s: float = field(metadata=_GT0)
     max_decisions: int = field(metadata={"ge": 1})
 
     @property
     def substeps(self) -> int:
-        return int(round(self.decision_dt_s / self.physics_dt_s))
+        return round(self.decision_dt_s / self.physics_dt_s)
 
 
 @dataclass(frozen=True)
@@ -106,11 +103,11 @@ class Reward:
 @dataclass(frozen=True)
 class Observation:
     targets_observed: int = field(metadata={"ge": 1})
-    ego_progress_scale_m: float = _positive()
-    speed_scale_mps: float = _positive()
-    target_distance_scale_m: float = _positive()
-    absent_target_distance_m: float = _positive()
-    target_speed_noise_std_mps: float = _nonneg()
+    ego_progress_scale_m: float = field(metadata=_GT0)
+    speed_scale_mps: float = field(metadata=_GT0)
+    target_distance_scale_m: float = field(metadata=_GT0)
+    absent_target_distance_m: float = field(metadata=_GT0)
+    target_speed_noise_std_mps: float = field(metadata=_GE0)
 
     @property
     def size(self) -> int:
@@ -120,7 +117,7 @@ class Observation:
 
 @dataclass(frozen=True)
 class BeliefConfig:
-    speed_tolerance_mps: float = _positive()
+    speed_tolerance_mps: float = field(metadata=_GT0)
 
 
 @dataclass(frozen=True)
@@ -146,7 +143,7 @@ class Scenario:
         _check_cross_fields(self)
 
     def to_dict(self) -> dict[str, Any]:
-        return _to_plain(self)  # type: ignore[no-any-return]
+        return _to_plain(self)
 
     def digest(self) -> str:
         """SHA-256 of the canonical JSON of every value: what a checkpoint was trained on."""
@@ -238,9 +235,13 @@ def _coerce(tp: Any, value: Any, name: str) -> Any:
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise bad("expected a number")
-        if not math.isfinite(value):
+        try:
+            number = float(value)
+        except OverflowError:
+            raise bad("expected a finite number") from None
+        if not math.isfinite(number):
             raise bad("expected a finite number")
-        return float(value)
+        return number
     origin = typing.get_origin(tp)
     if origin is tuple:
         (item_tp, _ellipsis) = typing.get_args(tp)
@@ -266,12 +267,12 @@ def _check_bounds(f: dataclasses.Field[Any], value: Any, name: str) -> None:
 def _build(cls: type[T], data: dict[str, Any], prefix: str) -> T:
     hints = typing.get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
-    unknown = sorted(set(data) - set(fields))
+    unknown = [k for k in data if not isinstance(k, str) or k not in fields]
     if unknown:
         where = f"'{prefix}'" if prefix else "the top level"
-        raise ScenarioError(
-            f"unknown scenario field(s) {', '.join(repr(prefix + '.' + u if prefix else u) for u in unknown)}"
-            f" in {where}; known: {', '.join(fields)}")
+        names = ", ".join(repr(f"{prefix}.{u}" if prefix else u) for u in unknown)
+        raise ScenarioError(f"unknown scenario field(s) {names} in {where}; "
+                            f"known: {', '.join(fields)}")
     kwargs: dict[str, Any] = {}
     for fname, f in fields.items():
         name = f"{prefix}.{fname}" if prefix else fname

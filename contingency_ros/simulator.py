@@ -8,9 +8,12 @@ conflict point); car-following keeps that order.
 
 Target longitudinal control is the Intelligent Driver Model towards the car ahead. Behaviour
 b_i = 1 (aggressive) ignores the ego. Behaviour b_i = 0 (cooperative) lowers its desired speed to
-``yield_speed_mps`` while the ego is within ``ego_trigger_distance_m`` of the conflict point and
-the target is between ``commit_distance_m`` and ``yield_range_m`` before it; its speed never falls
-below ``yield_speed_mps``, so it never stops, even for an ego halted in its lane.
+``yield_speed_mps`` while the ego is approaching the conflict point — within
+``ego_trigger_distance_m`` of it, not yet past the conflict zone, and moving at
+``ego_min_speed_mps`` or more (an ego waiting before the zone is not taken as turning) — and the
+target is between ``commit_distance_m`` and ``yield_range_m`` before the conflict point; its
+speed never falls below ``yield_speed_mps``, so it never stops, even for an ego halted in its
+lane.
 """
 
 from __future__ import annotations
@@ -44,6 +47,21 @@ class SimState:
     behaviour: NDArray[np.int8]     # [B, N] 0 cooperative, 1 aggressive (hidden from the ego)
     decision_index: IntArray        # [B] decisions taken so far this episode
     score: FloatArray               # [B] sum of rewards so far
+
+    def __post_init__(self) -> None:
+        # The compiled kernel writes in place: an int array here would silently truncate.
+        for name in ("ego_s_m", "ego_v_mps", "target_d_m", "target_v_mps",
+                     "target_desired_v_mps", "score"):
+            setattr(self, name, np.ascontiguousarray(getattr(self, name), dtype=np.float64))
+        self.behaviour = np.ascontiguousarray(self.behaviour, dtype=np.int8)
+        self.decision_index = np.ascontiguousarray(self.decision_index, dtype=np.int64)
+        b = self.ego_s_m.shape[0]
+        if self.target_d_m.ndim != 2 or self.target_d_m.shape[0] != b:
+            raise ValueError(f"target arrays must be [B={b}, N], got {self.target_d_m.shape}")
+        for name in ("target_v_mps", "target_desired_v_mps", "behaviour"):
+            if getattr(self, name).shape != self.target_d_m.shape:
+                raise ValueError(f"{name} has shape {getattr(self, name).shape}, expected "
+                                 f"{self.target_d_m.shape}")
 
     @property
     def batch_size(self) -> int:
@@ -104,6 +122,7 @@ class Simulator:
             dt=scenario.timing.physics_dt_s, ego_v_max=scenario.ego.max_speed_mps,
             length=scenario.vehicles.length_m, conflict_s=self.path.conflict_s_m,
             zone_exit_s=self.table.zone_exit_s_m, coop_trigger=coop.ego_trigger_distance_m,
+            coop_ego_min_speed=coop.ego_min_speed_mps,
             coop_range=coop.yield_range_m, coop_commit=coop.commit_distance_m,
             coop_speed=coop.yield_speed_mps, coop_decel=coop.yield_deceleration_mps2,
             idm_a=idm.max_acceleration_mps2,
@@ -152,10 +171,10 @@ class Simulator:
         coop = self.scenario.targets.cooperative
         ego_to_conflict = self.path.conflict_s_m - state.ego_s_m
         approaching = (ego_to_conflict <= coop.ego_trigger_distance_m) & (
-            state.ego_s_m < self.table.zone_exit_s_m)
+            state.ego_s_m < self.table.zone_exit_s_m) & (state.ego_v_mps >= coop.ego_min_speed_mps)
         d = state.target_d_m
         in_range = (d > coop.commit_distance_m) & (d < coop.yield_range_m)
-        return (state.behaviour == COOPERATIVE) & in_range & approaching[:, None]  # type: ignore[no-any-return]
+        return (state.behaviour == COOPERATIVE) & in_range & approaching[:, None]
 
     def step(self, state: SimState, action: NDArray[np.integer],
              active: BoolArray | None = None) -> StepOutcome:
@@ -218,4 +237,4 @@ class Simulator:
 
     def passed_intersection(self, state: SimState) -> BoolArray:
         """[B] the ego is past the conflict zone (x_ego > x_int of appendix A.2)."""
-        return state.ego_s_m >= self.table.zone_exit_s_m  # type: ignore[no-any-return]
+        return state.ego_s_m >= self.table.zone_exit_s_m

@@ -24,8 +24,8 @@ targets:
   desired_speed_max_mps: 10.0
   first_distance_min_m: -5.0             # first target's distance to the conflict point at t=0
   first_distance_max_m: 25.0
-  time_headway_min_s: 1.0                # spacing of the stream, follower's desired speed x headway
-  time_headway_max_s: 4.0
+  time_headway_min_s: 1.5                # spacing of the stream, follower's desired speed x headway
+  time_headway_max_s: 5.0
   idm:                                   # car-following among targets (Treiber's IDM)
     max_acceleration_mps2: 1.5
     comfortable_deceleration_mps2: 3.0
@@ -35,6 +35,7 @@ targets:
     acceleration_exponent: 4.0
   cooperative:                           # b_i = 0; aggressive (b_i = 1) ignores the ego entirely
     ego_trigger_distance_m: 16.0         # yields while the ego is this close to the conflict point
+    ego_min_speed_mps: 2.0               # ... and moving at least this fast (an ego that waits is not turning)
     yield_range_m: 30.0                  # ... and the target is closer than this to it
     commit_distance_m: 4.0               # ... but not once it is this close (it drives through)
     yield_speed_mps: 2.5                 # slows to this, never lower: it never stops

@@ -1,0 +1,89 @@
+"""contingency-eval: the paper's Table 1 from the trained policies.
+
+Controllers: pi*, pi1 without and with replay-buffer initialisation, and H-control with each
+(pi* + pi1). Every controller drives the same sampled configurations: per seed, ``--configs``
+scenarios with every target's behaviour drawn uniformly from {cooperative, aggressive}. Prints
+the table in Markdown next to the paper's numbers; ``--json`` writes the figures.
+
+Generalisation beyond the training distribution: ``--set targets.count=12``,
+``--set targets.desired_speed_min_mps=10 --set targets.desired_speed_max_mps=12``,
+``--set observation.target_speed_noise_std_mps=0.5``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+import yaml
+
+from ..checkpoint import CheckpointError
+from ..evaluation import CONTROLLERS, EvalSpec, default_jobs, evaluate, markdown_table
+from ..scenario import ScenarioError, load_scenario
+from .demo import DEFAULT_MODELS
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="contingency-eval", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3],
+                    help="one run per seed (default: 0 1 2 3, the paper's 4 runs)")
+    ap.add_argument("--configs", type=int, default=200,
+                    help="sampled environment configurations per run (default 200)")
+    ap.add_argument("--models", type=Path, default=DEFAULT_MODELS,
+                    help=f"checkpoint directory (default {DEFAULT_MODELS})")
+    ap.add_argument("--controllers", nargs="+", default=list(CONTROLLERS), choices=CONTROLLERS,
+                    help="subset of controllers to evaluate (default: all five)")
+    ap.add_argument("--samples", type=int, default=None,
+                    help="planner M per policy (default: the scenario's planner.samples)")
+    ap.add_argument("--scenario", type=Path, default=None, help="scenario YAML (default packaged)")
+    ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="FIELD=VALUE",
+                    help="override a scenario value (dotted path), e.g. targets.count=12")
+    ap.add_argument("--jobs", type=int, default=default_jobs(),
+                    help="worker processes, one run (seed) each (default: up to 2)")
+    ap.add_argument("--json", type=Path, default=None, help="write the results as JSON here")
+    args = ap.parse_args(argv)
+    if args.configs < 1:
+        ap.error(f"--configs must be >= 1, got {args.configs}")
+    try:
+        scenario = load_scenario(args.scenario)
+        changes = {}
+        for item in args.overrides:
+            key, sep, value = item.partition("=")
+            if not sep:
+                ap.error(f"--set expects FIELD=VALUE, got {item!r}")
+            changes[key.strip()] = yaml.safe_load(value)
+        if changes:
+            scenario = scenario.replace(**changes)
+    except ScenarioError as exc:
+        print(f"contingency-eval: {exc}", file=sys.stderr)
+        return 2
+    spec = EvalSpec(scenario, args.models, tuple(args.seeds), args.configs,
+                    tuple(args.controllers), args.samples)
+    t0 = time.perf_counter()
+    try:
+        result = evaluate(spec, jobs=args.jobs)
+    except CheckpointError as exc:
+        print(f"contingency-eval: {exc}", file=sys.stderr)
+        return 2
+    result["elapsed_s"] = round(time.perf_counter() - t0, 1)
+    result["overrides"] = args.overrides
+    n = len(args.seeds) * args.configs
+    print(f"Table 1: {len(args.seeds)} runs x {args.configs} configurations = {n} episodes "
+          f"per controller ({result['elapsed_s']} s)"
+          + (f"; scenario overrides: {', '.join(args.overrides)}" if args.overrides else ""))
+    print()
+    print(markdown_table(result))
+    if args.json is not None:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(result, indent=2) + "\n")
+        print(f"\nwrote {args.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,308 @@
+"""Algorithm 1: training pi* and the contingency policies concurrently.
+
+Three Double-DQN learners share one loop: pi* (the optimal policy, the reference), pi1 (the
+contingency policy with the trajectory penalty) and pi1_rbinit (the same with replay-buffer
+initialisation, beta = 0.5). Each runs ``envs_per_policy`` environments of the training
+distribution (every target aggressive) in one batched simulator; the learners take turns, one
+batched decision each, so their episodes alternate as in Algorithm 1. The contingency learners
+start once pi*'s replay buffer is full. At the end of each contingency episode its last
+transition receives R_pen = -alpha / (M + delta), M the L1 distance between the ego-speed density
+of the episode and that of the last 100 samples of pi*'s buffer.
+"""
+
+from __future__ import annotations
+
+import csv
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from ..checkpoint import save_policy
+from ..scenario import Scenario
+from ..simulator import SimState, Simulator
+from . import rbinit
+from .dqn import DQNConfig, DQNLearner
+from .penalty import TrajectoryPenalty
+
+
+def _h(text: str) -> Any:
+    return {"help": text}
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Hyper-parameters of ``contingency-train``; each field's help is its --help text."""
+
+    seed: int = field(default=0, metadata=_h("seed of every RNG (simulator, exploration, torch)"))
+    total_steps: int = field(default=150_000, metadata=_h(
+        "environment transitions of pi*; afterwards its buffer, the contingency reference, "
+        "stays as it is"))
+    contingency_steps: int = field(default=200_000, metadata=_h(
+        "environment transitions of each contingency policy (they start when pi*'s buffer "
+        "is full)"))
+    envs_per_policy: int = field(default=16, metadata=_h(
+        "environments each learner steps in one batch"))
+    updates_per_step: float = field(default=0.5, metadata=_h(
+        "gradient updates per environment transition (update ratio)"))
+    learning_starts: int = field(default=2_000, metadata=_h(
+        "transitions in a learner's buffer before its first update"))
+    buffer_capacity: int = field(default=20_000, metadata=_h(
+        "replay buffer size per policy; pi1 starts when pi*'s is full"))
+    batch_size: int = field(default=64, metadata=_h("minibatch size"))
+    learning_rate: float = field(default=1e-3, metadata=_h("Adam learning rate"))
+    gamma: float = field(default=0.95, metadata=_h("discount factor"))
+    target_update_every: int = field(default=250, metadata=_h(
+        "gradient updates between target-network copies"))
+    max_grad_norm: float = field(default=10.0, metadata=_h("gradient norm clip"))
+    hidden_sizes: tuple[int, ...] = field(default=(64, 64), metadata=_h(
+        "hidden layer widths of the Q-networks"))
+    epsilon_start: float = field(default=1.0, metadata=_h("initial exploration rate"))
+    epsilon_end: float = field(default=0.02, metadata=_h("final exploration rate"))
+    epsilon_fraction: float = field(default=0.2, metadata=_h(
+        "fraction of a learner's steps over which epsilon decays linearly"))
+    alpha: float = field(default=3.0, metadata=_h("trajectory penalty weight alpha (eq. 4)"))
+    delta: float = field(default=0.1, metadata=_h("trajectory penalty offset delta (eq. 4)"))
+    penalty_bins: int = field(default=10, metadata=_h(
+        "histogram cells of the ego-speed density over [0, v_max]"))
+    reference_samples: int = field(default=100, metadata=_h(
+        "latest pi* buffer samples standing for E[tau_pi*]"))
+    beta: float = field(default=0.5, metadata=_h(
+        "share of pi1_rbinit episodes started from pi*'s buffer (appendix A.2)"))
+    contingency: bool = field(default=True, metadata=_h(
+        "train the two contingency policies (off: pi* only)"))
+
+    def __post_init__(self) -> None:
+        checks = [
+            ("total_steps", self.total_steps >= 1), ("envs_per_policy", self.envs_per_policy >= 1),
+            ("contingency_steps", self.contingency_steps >= 1),
+            ("updates_per_step", self.updates_per_step > 0),
+            ("learning_starts", self.learning_starts >= self.batch_size),
+            ("buffer_capacity", self.buffer_capacity >= self.learning_starts),
+            ("batch_size", self.batch_size >= 1), ("learning_rate", self.learning_rate > 0),
+            ("gamma", 0 < self.gamma <= 1), ("target_update_every", self.target_update_every >= 1),
+            ("epsilon_end", 0 <= self.epsilon_end <= self.epsilon_start <= 1),
+            ("epsilon_fraction", 0 < self.epsilon_fraction <= 1), ("delta", self.delta > 0),
+            ("beta", 0 <= self.beta <= 1), ("reference_samples", self.reference_samples >= 1),
+            ("hidden_sizes", len(self.hidden_sizes) >= 1 and min(self.hidden_sizes) >= 1),
+        ]
+        for name, ok in checks:
+            if not ok:
+                raise ValueError(f"training option {name} = {getattr(self, name)!r} is invalid "
+                                 "(see --help for the allowed range)")
+
+    def dqn(self) -> DQNConfig:
+        return DQNConfig(self.hidden_sizes, self.learning_rate, self.gamma, self.batch_size,
+                         self.buffer_capacity, self.target_update_every, self.max_grad_norm)
+
+
+@dataclass(frozen=True)
+class LearnerSpec:
+    name: str
+    role: str
+    penalised: bool
+    beta: float
+
+
+@dataclass
+class EpisodeLog:
+    policy: str
+    policy_steps: int
+    score: float          # sum of the environment's rewards R (credited reward included)
+    penalty: float        # R_pen given (0 for pi*)
+    metric: float         # M against pi*'s latest samples
+    success: bool
+    collided: bool
+    decisions: int
+    from_buffer: bool
+
+
+class _Actor:
+    """A learner's batch of environments, with per-episode speed histograms for M."""
+
+    def __init__(self, spec: LearnerSpec, learner: DQNLearner, sim: Simulator,
+                 envs: int, rng: np.random.Generator, penalty: TrajectoryPenalty) -> None:
+        self.spec, self.learner, self.sim, self.rng, self.penalty = spec, learner, sim, rng, penalty
+        self.state = sim.sample_initial_state(rng, envs, p_aggressive=1.0)
+        self.obs = sim.observation(self.state)
+        self.speed_counts = np.zeros((envs, penalty.bins))
+        self.from_buffer = np.zeros(envs, dtype=bool)
+        self._count_speeds(np.arange(envs))
+        self.steps = 0
+
+    def _count_speeds(self, idx: np.ndarray) -> None:
+        v = np.clip(self.state.ego_v_mps[idx], 0.0, self.penalty.max_speed_mps - 1e-9)
+        cell = (v / self.penalty.max_speed_mps * self.penalty.bins).astype(np.int64)
+        self.speed_counts[idx, cell] += 1.0
+
+    def reset(self, i: int, reference: DQNLearner) -> None:
+        start: SimState | None = None
+        if self.spec.beta > 0 and self.rng.random() < self.spec.beta:
+            start = rbinit.sample_initial_state(self.sim, reference.buffer, self.rng)
+        self.from_buffer[i] = start is not None
+        if start is None:
+            start = self.sim.sample_initial_state(self.rng, 1, p_aggressive=1.0)
+        self.state.assign(np.array([i]), start)
+        self.obs[i] = self.sim.observation(start)[0]
+        self.speed_counts[i] = 0.0
+        self._count_speeds(np.array([i]))
+
+
+class ContingencyTrainer:
+    """Runs Algorithm 1 and writes checkpoints and curves."""
+
+    def __init__(self, scenario: Scenario, config: TrainConfig) -> None:
+        self.scenario = scenario
+        self.config = config
+        self.sim = Simulator(scenario)
+        self.penalty = TrajectoryPenalty(config.alpha, config.delta, scenario.ego.max_speed_mps,
+                                         config.penalty_bins)
+        specs = [LearnerSpec("pi_star", "optimal", False, 0.0)]
+        if config.contingency:
+            specs += [LearnerSpec("pi1", "contingency", True, 0.0),
+                      LearnerSpec("pi1_rbinit", "contingency", True, config.beta)]
+        torch.manual_seed(config.seed)
+        root = np.random.SeedSequence(config.seed)
+        seeds = root.spawn(len(specs))
+        self.actors = []
+        for spec, ss in zip(specs, seeds, strict=True):
+            learner = DQNLearner(self.sim.observation_size, self.sim.n_actions, config.dqn(),
+                                 int(ss.generate_state(1)[0]))
+            self.actors.append(_Actor(spec, learner, self.sim, config.envs_per_policy,
+                                      np.random.default_rng(ss), self.penalty))
+        self.episodes: list[EpisodeLog] = []
+
+    @property
+    def reference(self) -> DQNLearner:
+        return self.actors[0].learner
+
+    def _reference_speeds(self) -> np.ndarray:
+        buf = self.reference.buffer
+        idx = buf.latest(self.config.reference_samples)
+        return buf.obs[idx, 1].astype(np.float64) * self.scenario.observation.speed_scale_mps
+
+    def _epsilon(self, steps: int, total: int) -> float:
+        c = self.config
+        frac = min(1.0, steps / max(1.0, c.epsilon_fraction * total))
+        return c.epsilon_start + frac * (c.epsilon_end - c.epsilon_start)
+
+    def _step_actor(self, actor: _Actor, total: int) -> None:
+        c, sim = self.config, self.sim
+        learner = actor.learner
+        eps = self._epsilon(actor.steps, total)
+        actions = learner.act(actor.obs, eps)
+        score_before = actor.state.score.copy()
+        decision_before = actor.state.decision_index.copy()
+        out = sim.step(actor.state, actions)
+        next_obs = sim.observation(actor.state)
+        actor._count_speeds(np.arange(actor.state.batch_size))
+        reward = out.reward.astype(np.float32)
+        ended = np.flatnonzero(out.terminated | out.truncated)
+        penalties = np.zeros(len(ended))
+        metrics = np.zeros(len(ended))
+        if ended.size and len(self.reference.buffer) > 0:
+            ref_density = self.penalty.density(self._reference_speeds())
+            width = self.penalty.max_speed_mps / self.penalty.bins
+            for j, i in enumerate(ended):
+                counts = actor.speed_counts[i]
+                density = counts / (counts.sum() * width)
+                metrics[j] = float(np.abs(density - ref_density).sum() * width)
+                if actor.spec.penalised:
+                    penalties[j] = self.penalty.reward(metrics[j])
+            reward[ended] += penalties.astype(np.float32)
+        learner.buffer.add(actor.obs, actions, reward, next_obs, out.terminated,
+                           decision_before, score_before)
+        actor.steps += actor.state.batch_size
+        for j, i in enumerate(ended):
+            self.episodes.append(EpisodeLog(
+                actor.spec.name, actor.steps, float(actor.state.score[i]), float(penalties[j]),
+                float(metrics[j]), bool(out.success[i]), bool(out.collided[i]),
+                int(actor.state.decision_index[i]), bool(actor.from_buffer[i])))
+            actor.reset(int(i), self.reference)
+        actor.obs = next_obs
+        for i in ended:
+            actor.obs[i] = sim.observation(actor.state.take(np.array([i])))[0]
+        if len(learner.buffer) >= c.learning_starts:
+            n_updates = actor.state.batch_size * c.updates_per_step
+            whole = int(n_updates) + (1 if learner.rng.random() < n_updates % 1 else 0)
+            for _ in range(whole):
+                learner.update()
+
+    def budget(self, k: int) -> int:
+        """Environment transitions learner ``k`` takes (0 is pi*)."""
+        return self.config.total_steps if k == 0 else self.config.contingency_steps
+
+    def train(self, progress: Callable[[int, dict[str, float]], None] | None = None) -> None:
+        """Alternate one batched decision per learner until every learner has its steps.
+
+        ``progress`` receives the transitions taken by all learners in the round."""
+        started = [True] + [False] * (len(self.actors) - 1)
+        while True:
+            taken = 0
+            for k, actor in enumerate(self.actors):
+                if actor.steps >= self.budget(k):
+                    continue
+                if not started[k]:
+                    if not self.reference.buffer.full:
+                        continue
+                    started[k] = True
+                before = actor.steps
+                self._step_actor(actor, self.budget(k))
+                taken += actor.steps - before
+            if taken == 0:
+                break
+            if progress is not None:
+                progress(taken, self.running_scores())
+
+    def total_budget(self) -> int:
+        return sum(self.budget(k) for k in range(len(self.actors)))
+
+    def running_scores(self, window: int = 50) -> dict[str, float]:
+        out = {}
+        for actor in self.actors:
+            recent = [e.score for e in self.episodes if e.policy == actor.spec.name][-window:]
+            if recent:
+                out[actor.spec.name] = float(np.mean(recent))
+        return out
+
+    def save(self, out_dir: Path, elapsed_s: float) -> list[Path]:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        paths = []
+        training = {**asdict(self.config), "algorithm": "double_dqn, Algorithm 1",
+                    "elapsed_s": round(elapsed_s, 1)}
+        for actor in self.actors:
+            recent = [e for e in self.episodes if e.policy == actor.spec.name][-200:]
+            extra = {"final_training_success_rate": float(np.mean([e.success for e in recent]))
+                     if recent else None,
+                     "environment_steps": actor.steps,
+                     "gradient_updates": actor.learner.updates}
+            paths.append(save_policy(out_dir / f"{actor.spec.name}.safetensors",
+                                     actor.learner.online, name=actor.spec.name,
+                                     role=actor.spec.role, scenario=self.scenario,
+                                     training=training, seed=self.config.seed, extra=extra))
+        self.write_curves(out_dir / "training_curves.csv")
+        return paths
+
+    def write_curves(self, path: Path) -> None:
+        with path.open("w", newline="") as f:
+            w = csv.writer(f)
+            names = [fl.name for fl in fields(EpisodeLog)]
+            w.writerow(names)
+            for e in self.episodes:
+                w.writerow([getattr(e, n) for n in names])
+
+
+def run_training(scenario: Scenario, config: TrainConfig, out_dir: Path,
+                 progress: Callable[[int, dict[str, float]], None] | None = None,
+                 ) -> tuple[ContingencyTrainer, float]:
+    torch.set_num_threads(1)
+    t0 = time.perf_counter()
+    trainer = ContingencyTrainer(scenario, config)
+    trainer.train(progress)
+    elapsed = time.perf_counter() - t0
+    trainer.save(out_dir, elapsed)
+    return trainer, elapsed

@@ -1,0 +1,324 @@
+"""The planner (paper §4.3, Algorithm 2) and H-control, with the scripted reference policies:
+the choice, its tie-break, the estimates against a brute-force loop, batching, and whole
+episodes."""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Sequence
+
+import numpy as np
+import pytest
+from numpy.typing import NDArray
+
+from contingency_ros.belief import Belief, sample_configurations
+from contingency_ros.controller import HierarchicalController
+from contingency_ros.episodes import run_hcontrol, run_hcontrol_episode
+from contingency_ros.planner import ContingencyPlanner, Policy
+from contingency_ros.scenario import load_scenario
+from contingency_ros.scripted import (
+    ConstantPolicy,
+    GapAcceptancePolicy,
+    StopBeforeConflictPolicy,
+    go_policy,
+)
+from contingency_ros.simulator import AGGRESSIVE, COOPERATIVE, SimState, Simulator
+
+N = 8
+
+
+@pytest.fixture(scope="module")
+def sim() -> Simulator:
+    return Simulator(load_scenario())
+
+
+class CountingPolicy:
+    """Wraps a policy and records the batch size of every call."""
+
+    def __init__(self, inner: Policy) -> None:
+        self.inner = inner
+        self.batches: list[int] = []
+
+    def __call__(self, obs: NDArray[np.float32]) -> NDArray[np.integer]:
+        self.batches.append(int(obs.shape[0]))
+        return self.inner(obs)
+
+
+def make_state(ego_s: float, ego_v: float, d: Sequence[float], behaviour: Sequence[int],
+               v: float = 9.0) -> SimState:
+    n = len(d)
+    return SimState(
+        ego_s_m=np.array([ego_s], dtype=np.float64),
+        ego_v_mps=np.array([ego_v], dtype=np.float64),
+        target_d_m=np.array([d], dtype=np.float64),
+        target_v_mps=np.full((1, n), v, dtype=np.float64),
+        target_desired_v_mps=np.full((1, n), v, dtype=np.float64),
+        behaviour=np.array([behaviour], dtype=np.int8),
+        decision_index=np.zeros(1, dtype=np.int64),
+        score=np.zeros(1),
+    )
+
+
+def danger_state() -> SimState:
+    """The ego 17 m along its path at 6 m/s, 7.5 m before the conflict zone; an aggressive
+    target 11 m before the conflict point at 9 m/s, the rest of the stream far behind."""
+    d = [11.0] + [51.0 + 15.0 * k for k in range(N - 1)]
+    return make_state(17.0, 6.0, d, [AGGRESSIVE] + [COOPERATIVE] * (N - 1))
+
+
+def brute_force_collision(sim: Simulator, state: SimState, policy: Policy,
+                          mu: NDArray[np.int8], horizon: int) -> bool:
+    """One rollout, batch of one, with ``Simulator.step`` directly; ends as the planner's do
+    (termination, truncation, ego past the conflict zone, or the horizon)."""
+    s = state.copy()
+    s.behaviour[0] = mu
+    for _ in range(horizon):
+        action = np.asarray(policy(sim.observation(s)))
+        out = sim.step(s, action)
+        if out.collided[0]:
+            return True
+        if out.terminated[0] or out.truncated[0] or sim.passed_intersection(s)[0]:
+            return False
+    return False
+
+
+def brute_force_rates(sim: Simulator, state: SimState, policies: Sequence[Policy],
+                      mu: NDArray[np.int8], weights: NDArray[np.float64],
+                      horizon: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    hits = np.array([[brute_force_collision(sim, state, p, row, horizon) for row in mu]
+                     for p in policies], dtype=np.float64)
+    return hits @ weights / weights.sum(), hits
+
+
+# Weighted means of 0/1 outcomes with weights 1/M are exact up to rounding of the weights.
+ULP_SLACK = 1e-12
+
+
+def in_unit_interval(rates: NDArray[np.float64]) -> bool:
+    return bool(((rates >= -ULP_SLACK) & (rates <= 1.0 + ULP_SLACK)).all())
+
+
+def all_configurations(n: int) -> NDArray[np.int8]:
+    return np.array(list(itertools.product((0, 1), repeat=n)), dtype=np.int8)
+
+
+# ------------------------------------------------------------------------- the choice
+def test_go_collides_under_every_mu_and_stopping_never_does(sim: Simulator) -> None:
+    state = danger_state()
+    horizon = sim.scenario.planner.horizon_decisions
+    mu = all_configurations(N)
+    go, stop = go_policy(sim), StopBeforeConflictPolicy(sim)
+    assert all(brute_force_collision(sim, state, go, row, horizon) for row in mu)
+    assert not any(brute_force_collision(sim, state, stop, row, horizon) for row in mu)
+
+
+def test_planner_chooses_the_stopping_policy(sim: Simulator) -> None:
+    planner = ContingencyPlanner(sim)
+    decision = planner.decide(danger_state(), Belief.uniform(N),
+                              [go_policy(sim), StopBeforeConflictPolicy(sim)],
+                              np.random.default_rng(0))
+    assert decision.chosen == 1
+    np.testing.assert_allclose(decision.collision_rate, [1.0, 0.0], rtol=0, atol=ULP_SLACK)
+    assert decision.configurations == min(sim.scenario.planner.samples, 2 ** N)
+    assert decision.rollout_decisions >= 1
+    assert decision.belief.size == 2 ** N
+
+
+def test_ties_go_to_the_first_policy(sim: Simulator) -> None:
+    planner = ContingencyPlanner(sim, samples=32)
+    rng = np.random.default_rng(1)
+    state, belief = danger_state(), Belief.uniform(N)
+    go, stop = go_policy(sim), StopBeforeConflictPolicy(sim)
+    # Two identical policies, both always colliding.
+    d = planner.decide(state, belief, [go, go_policy(sim)], rng)
+    assert d.chosen == 0
+    np.testing.assert_allclose(d.collision_rate, [1.0, 1.0], rtol=0, atol=ULP_SLACK)
+    # Two collision-free policies, whichever order.
+    careful = StopBeforeConflictPolicy(sim, margin_m=2.0)
+    for pols in ([stop, careful], [careful, stop]):
+        d = planner.decide(state, belief, pols, rng)
+        assert d.chosen == 0
+        np.testing.assert_array_equal(d.collision_rate, [0.0, 0.0])
+    # The first of the best, not merely index 0.
+    d = planner.decide(state, belief, [go, careful, stop], rng)
+    assert d.chosen == 1
+    np.testing.assert_allclose(d.collision_rate, [1.0, 0.0, 0.0], rtol=0, atol=ULP_SLACK)
+    # With an empty road every policy is collision-free: pi* (listed first) keeps control.
+    empty = make_state(17.0, 6.0, [150.0 + 15.0 * k for k in range(N)], [AGGRESSIVE] * N)
+    d = planner.decide(empty, belief, [go, stop], rng)
+    assert d.chosen == 0
+    np.testing.assert_array_equal(d.collision_rate, [0.0, 0.0])
+
+
+def test_an_always_colliding_policy_is_estimated_at_exactly_one(sim: Simulator) -> None:
+    decision = ContingencyPlanner(sim, samples=200).decide(
+        danger_state(), Belief.uniform(N), [go_policy(sim), StopBeforeConflictPolicy(sim)],
+        np.random.default_rng(0))
+    assert decision.collision_rate[0] == 1.0
+    assert ((decision.collision_rate >= 0.0) & (decision.collision_rate <= 1.0)).all()
+
+
+# --------------------------------------------------------------- estimates, brute force
+def mixed_state(sim: Simulator) -> SimState:
+    """A state from a seeded stream where going at once collides under some mu, not all:
+    the first candidate found by a fixed search (asserted to exist)."""
+    rng = np.random.default_rng(11)
+    go = go_policy(sim)
+    horizon = sim.scenario.planner.horizon_decisions
+    mu = all_configurations(N)
+    for _ in range(40):
+        state = sim.sample_initial_state(rng, 1, p_aggressive=0.5)
+        for ego_s in (8.0, 12.0, 16.0):
+            s = state.copy()
+            s.ego_s_m[:] = ego_s
+            hits = [brute_force_collision(sim, s, go, row, horizon) for row in mu[::17]]
+            if any(hits) and not all(hits):
+                return s
+    raise AssertionError("no state with a mu-dependent outcome found; check the scenario")
+
+
+@pytest.mark.parametrize("pruned", [False, True])
+def test_estimates_match_a_brute_force_loop(sim: Simulator, pruned: bool) -> None:
+    state = mixed_state(sim)
+    support = np.ones((N, 2), dtype=bool)
+    if pruned:   # small enough to be enumerated
+        support[[5, 7], COOPERATIVE] = False
+        support[6, AGGRESSIVE] = False
+    belief = Belief(support)
+    planner = ContingencyPlanner(sim, samples=48)
+    policies: list[Policy] = [go_policy(sim), GapAcceptancePolicy(sim, gap_s=1.0),
+                              ConstantPolicy(3), StopBeforeConflictPolicy(sim)]
+
+    decision = planner.decide(state, belief, policies, np.random.default_rng(5))
+    relevant = state.target_d_m[0] >= sim.table.clear_d_m
+    mu, weights, enumerated = sample_configurations(belief, 48, np.random.default_rng(5),
+                                                    relevant)
+    assert decision.enumerated == enumerated == pruned
+    assert decision.configurations == mu.shape[0]
+    expected, hits = brute_force_rates(sim, state, policies, mu, weights,
+                                       planner.horizon_decisions)
+    np.testing.assert_allclose(decision.collision_rate, expected, rtol=0, atol=1e-12)
+    assert in_unit_interval(decision.collision_rate)
+    assert 0.0 < expected[0] < 1.0, "the test state should make go's outcome depend on mu"
+    assert decision.chosen == int(np.argmin(expected))
+
+    # A weighted mean with uneven weights, through the public rollout entry point.
+    uneven = np.random.default_rng(9).uniform(0.1, 3.0, mu.shape[0])
+    rates, _ = planner.collision_rates(state, mu, uneven, policies)
+    np.testing.assert_allclose(rates, hits @ uneven / uneven.sum(), rtol=0, atol=1e-15)
+    assert in_unit_interval(rates)
+
+
+def test_rollouts_do_not_mutate_the_state(sim: Simulator) -> None:
+    state = mixed_state(sim)
+    before = state.copy()
+    ContingencyPlanner(sim, samples=16).decide(
+        state, Belief.uniform(N), [go_policy(sim)], np.random.default_rng(0))
+    for name in ("ego_s_m", "ego_v_mps", "target_d_m", "target_v_mps", "behaviour",
+                 "decision_index", "score"):
+        np.testing.assert_array_equal(getattr(state, name), getattr(before, name))
+
+
+def test_policies_are_called_once_per_rollout_step(sim: Simulator) -> None:
+    samples = 64
+    planner = ContingencyPlanner(sim, samples=samples)
+    go = CountingPolicy(go_policy(sim))
+    stop = CountingPolicy(StopBeforeConflictPolicy(sim))
+    decision = planner.decide(mixed_state(sim), Belief.uniform(N), [go, stop],
+                              np.random.default_rng(0))
+    steps = decision.rollout_decisions
+    assert decision.configurations == samples
+    # Stopping never finishes early: one call per step, each on all its rollouts.
+    assert stop.batches == [samples] * steps
+    # Going finishes early (collision or past the zone): at most one call per step, on at
+    # most its own rollouts, and never one call per rollout.
+    assert 1 <= len(go.batches) <= steps
+    assert go.batches[0] == samples
+    assert all(1 <= b <= samples for b in go.batches)
+    assert go.batches == sorted(go.batches, reverse=True)
+
+
+# --------------------------------------------------------------------------- episodes
+def episode_initial_states(sim: Simulator) -> SimState:
+    return sim.sample_initial_state(np.random.default_rng(7), 8, p_aggressive=0.5)
+
+
+@pytest.fixture(scope="module")
+def hcontrol_results(sim: Simulator) -> tuple[SimState, list]:
+    initial = episode_initial_states(sim)
+    policies = [go_policy(sim), StopBeforeConflictPolicy(sim)]
+    return initial, run_hcontrol(sim, policies, initial, seed=3)
+
+
+def test_hcontrol_never_collides_with_go_and_stop(sim: Simulator, hcontrol_results) -> None:
+    initial, results = hcontrol_results
+    mixed = initial.behaviour.min(axis=1) != initial.behaviour.max(axis=1)
+    assert mixed.all(), "every episode should have both behaviours"
+    max_decisions = sim.scenario.timing.max_decisions
+    for r in results:
+        assert not r.collided
+        assert r.success or r.decisions == max_decisions
+    assert any(r.success for r in results), "go should be chosen once the way is clear"
+    assert any(0 in r.chosen for r in results) and any(1 in r.chosen for r in results)
+
+
+def test_run_hcontrol_results_are_consistent(sim: Simulator, hcontrol_results) -> None:
+    initial, results = hcontrol_results
+    policies: list[Policy] = [go_policy(sim), StopBeforeConflictPolicy(sim)]
+    assert len(results) == initial.batch_size
+    step_reward = sim.scenario.reward.step
+    for i, r in enumerate(results):
+        assert not (r.success and r.collided)
+        assert len(r.chosen) == r.decisions
+        assert set(r.chosen) <= {0, 1}
+        assert r.policy_switches == sum(a != b for a, b in itertools.pairwise(r.chosen))
+        assert r.score == pytest.approx(step_reward * r.decisions)
+        # Replaying the chosen policies reproduces the episode exactly.
+        state = initial.take(np.array([i]))
+        for p in r.chosen:
+            out = sim.step(state, np.asarray(policies[p](sim.observation(state))))
+        assert bool(out.success[0]) == r.success and bool(out.collided[0]) == r.collided
+        assert int(state.decision_index[0]) == r.decisions
+        assert float(state.score[0]) == r.score
+
+    # The same seed gives the same episodes, as does driving the controller by hand.
+    again = run_hcontrol(sim, policies, initial, seed=3)
+    assert again == results
+    controller = HierarchicalController(sim, policies, np.random.default_rng(3))
+    by_hand = [run_hcontrol_episode(sim, controller, initial.take(np.array([i])))
+               for i in range(initial.batch_size)]
+    assert by_hand == results
+
+
+def test_controller_exposes_the_belief_and_updates(sim: Simulator) -> None:
+    initial = sim.sample_initial_state(np.random.default_rng(5), 1, p_aggressive=0.5)
+    controller = HierarchicalController(sim, [go_policy(sim), StopBeforeConflictPolicy(sim)],
+                                        np.random.default_rng(0),
+                                        ContingencyPlanner(sim, samples=32))
+    controller.reset(N)
+    state = initial.copy()
+    first = controller.act(sim.perceive(state))
+    assert first.belief_update is None
+    assert first.action == int(controller.policies[first.policy_index](
+        sim.observation(state))[0])
+    sim.step(state, np.array([first.action]))
+    second = controller.act(sim.perceive(state))
+    assert second.belief_update is not None
+    assert controller.belief is second.belief_update.belief
+
+
+# ------------------------------------------------------------------------- bad inputs
+def test_bad_inputs_are_refused(sim: Simulator) -> None:
+    planner = ContingencyPlanner(sim, samples=8)
+    rng = np.random.default_rng(0)
+    with pytest.raises(ValueError):
+        planner.decide(danger_state(), Belief.uniform(N), [], rng)
+    two = SimState.concatenate([danger_state(), danger_state()])
+    with pytest.raises(ValueError):
+        planner.decide(two, Belief.uniform(N), [go_policy(sim)], rng)
+    with pytest.raises(ValueError):
+        HierarchicalController(sim, [], rng)
+    with pytest.raises(ValueError):
+        ContingencyPlanner(sim, samples=0)
+    with pytest.raises(ValueError):
+        ContingencyPlanner(sim, horizon_decisions=0)
