@@ -46,10 +46,28 @@ class Summary:
         )
 
 
+EVALUATION_P_AGGRESSIVE = 0.5   # each b_i drawn uniformly from {cooperative, aggressive}
+
+
+def episode_rngs(seed: int, index: int) -> tuple[np.random.Generator, np.random.Generator]:
+    """The two generators of episode ``index`` of run ``seed``: scenario draw, planner samples.
+
+    Every consumer (contingency-eval, contingency-demo, the ROS sim and planner nodes) derives
+    an episode from (seed, index) alone, so the same episode is the same everywhere."""
+    return np.random.default_rng([seed, index, 0]), np.random.default_rng([seed, index, 1])
+
+
+def episode_initial_state(sim: Simulator, seed: int, index: int,
+                          p_aggressive: float = EVALUATION_P_AGGRESSIVE) -> SimState:
+    """Initial state (batch of 1) of episode ``index`` of run ``seed``."""
+    return sim.sample_initial_state(episode_rngs(seed, index)[0], 1, p_aggressive=p_aggressive)
+
+
 def sample_initial_configurations(sim: Simulator, count: int, seed: int,
-                          p_aggressive: float = 0.5) -> SimState:
-    """``count`` initial states with each b_i drawn uniformly (the evaluation distribution)."""
-    return sim.sample_initial_state(np.random.default_rng(seed), count, p_aggressive=p_aggressive)
+                                  p_aggressive: float = EVALUATION_P_AGGRESSIVE) -> SimState:
+    """Episodes 0..count-1 of run ``seed`` as one batch (the evaluation distribution)."""
+    return SimState.concatenate([episode_initial_state(sim, seed, i, p_aggressive)
+                                 for i in range(count)])
 
 
 def run_policy(sim: Simulator, policy: Policy, initial: SimState,
@@ -97,10 +115,12 @@ def run_hcontrol(sim: Simulator, policies: Sequence[Policy], initial: SimState, 
                  progress: Callable[[int], None] | None = None,
                  planner: ContingencyPlanner | None = None,
                  ) -> list[EpisodeResult]:
-    """H-control over every initial state in ``initial``; the planner's rng is seeded by seed."""
+    """H-control over every initial state in ``initial`` (episode i of run ``seed``); the
+    planner of episode i samples with ``episode_rngs(seed, i)[1]``."""
     controller = HierarchicalController(sim, policies, np.random.default_rng(seed), planner)
     results = []
     for i in range(initial.batch_size):
+        controller.rng = episode_rngs(seed, i)[1]
         results.append(run_hcontrol_episode(sim, controller, initial.take(np.array([i])),
                                             perception_rng))
         if progress is not None:

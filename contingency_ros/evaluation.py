@@ -55,11 +55,13 @@ class EvalSpec:
     configs: int
     controllers: tuple[str, ...] = CONTROLLERS
     samples: int | None = None          # planner M (default: the scenario's)
+    allow_other_scenario: bool = False  # generalisation runs: a scenario the policies weren't
+                                        # trained on (observation layout and actions must match)
 
 
-def load_policies(scenario: Scenario, models: Path, names: Sequence[str]) -> dict[str, Policy]:
-    allow = True   # generalisation runs change the scenario; layout and actions still must match
-    return {n: load_policy(models / f"{n}.safetensors", scenario, allow_other_scenario=allow)
+def load_policies(scenario: Scenario, models: Path, names: Sequence[str],
+                  allow_other_scenario: bool = False) -> dict[str, Policy]:
+    return {n: load_policy(models / f"{n}.safetensors", scenario, allow_other_scenario)
             for n in names}
 
 
@@ -75,7 +77,8 @@ def _needed(controllers: Sequence[str]) -> list[str]:
 def evaluate_run(spec: EvalSpec, seed: int) -> dict[str, list[EpisodeResult]]:
     """Every controller of ``spec`` on the configurations of one seed."""
     sim = Simulator(spec.scenario)
-    policies = load_policies(spec.scenario, spec.models, _needed(spec.controllers))
+    policies = load_policies(spec.scenario, spec.models, _needed(spec.controllers),
+                             spec.allow_other_scenario)
     initial = sample_initial_configurations(sim, spec.configs, seed)
     noisy = spec.scenario.observation.target_speed_noise_std_mps > 0
     out: dict[str, list[EpisodeResult]] = {}
@@ -97,7 +100,8 @@ def evaluate(spec: EvalSpec, jobs: int = 1) -> dict[str, Any]:
     unknown = [c for c in spec.controllers if c not in CONTROLLERS]
     if unknown:
         raise ValueError(f"unknown controller(s) {unknown}; known: {list(CONTROLLERS)}")
-    load_policies(spec.scenario, spec.models, _needed(spec.controllers))   # fail fast
+    load_policies(spec.scenario, spec.models, _needed(spec.controllers),    # fail fast
+                  spec.allow_other_scenario)
     jobs = max(1, min(jobs, len(spec.seeds)))
     if jobs == 1:
         runs = [evaluate_run(spec, s) for s in spec.seeds]

@@ -63,7 +63,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"contingency-eval: {exc}", file=sys.stderr)
         return 2
     spec = EvalSpec(scenario, args.models, tuple(args.seeds), args.configs,
-                    tuple(args.controllers), args.samples)
+                    tuple(args.controllers), args.samples,
+                    allow_other_scenario=bool(args.overrides))
     t0 = time.perf_counter()
     try:
         result = evaluate(spec, jobs=args.jobs)

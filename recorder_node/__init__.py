@@ -1,0 +1,1 @@
+"""rclpy shell: the episode recorder (rosbag2-compatible MCAP)."""
