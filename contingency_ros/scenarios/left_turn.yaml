@@ -34,17 +34,17 @@ targets:
     minimum_gap_m: 2.0
     acceleration_exponent: 4.0
   cooperative:                           # b_i = 0; aggressive (b_i = 1) ignores the ego entirely
-    ego_trigger_distance_m: 16.0         # yields while the ego is this close to the conflict point
+    ego_trigger_distance_m: 20.0         # yields while the ego is this close to the conflict point
     ego_min_speed_mps: 2.0               # ... and moving at least this fast (an ego that waits is not turning)
-    yield_range_m: 30.0                  # ... and the target is closer than this to it
-    commit_distance_m: 4.0               # ... but not once it is this close (it drives through)
-    yield_speed_mps: 2.5                 # slows to this, never lower: it never stops
-    yield_deceleration_mps2: 3.0
+    yield_range_m: 25.0                  # ... and the target is closer than this to it
+    commit_distance_m: -3.0              # ... until it is this far past it (then it drives on)
+    yield_speed_mps: 2.0                 # slows to this, never lower: it never stops
+    yield_deceleration_mps2: 6.0         # firm braking once it sees the ego turning
 
 timing:
   physics_dt_s: 0.1
   decision_dt_s: 0.5
-  max_decisions: 40                      # episode limit: 20 s
+  max_decisions: 60                      # episode limit: 30 s
 
 reward:
   collision: -5.0
@@ -63,4 +63,4 @@ belief:
 
 planner:
   samples: 200                           # M
-  horizon_decisions: 40                  # rollouts end at episode end or after this many decisions
+  horizon_decisions: 30                  # rollouts end at episode end or after this many decisions

@@ -73,8 +73,9 @@ class TrainConfig:
         "latest pi* buffer samples standing for E[tau_pi*]"))
     beta: float = field(default=0.5, metadata=_h(
         "share of pi1_rbinit episodes started from pi*'s buffer (appendix A.2)"))
-    contingency: bool = field(default=True, metadata=_h(
-        "train the two contingency policies (off: pi* only)"))
+    contingency: tuple[str, ...] = field(default=("pi1", "pi1_rbinit"), metadata=_h(
+        "contingency policies trained beside pi*: any of pi1 (no buffer init.) and pi1_rbinit; "
+        "none for pi* alone"))
 
     def __post_init__(self) -> None:
         checks = [
@@ -89,6 +90,8 @@ class TrainConfig:
             ("epsilon_fraction", 0 < self.epsilon_fraction <= 1), ("delta", self.delta > 0),
             ("beta", 0 <= self.beta <= 1), ("reference_samples", self.reference_samples >= 1),
             ("hidden_sizes", len(self.hidden_sizes) >= 1 and min(self.hidden_sizes) >= 1),
+            ("contingency", set(self.contingency) <= set(CONTINGENCY_LEARNERS)
+             and len(set(self.contingency)) == len(self.contingency)),
         ]
         for name, ok in checks:
             if not ok:
@@ -106,6 +109,10 @@ class LearnerSpec:
     role: str
     penalised: bool
     beta: float
+    seed_index: int      # which child of the run's SeedSequence seeds it
+
+
+CONTINGENCY_LEARNERS = ("pi1", "pi1_rbinit")
 
 
 @dataclass
@@ -161,15 +168,18 @@ class ContingencyTrainer:
         self.sim = Simulator(scenario)
         self.penalty = TrajectoryPenalty(config.alpha, config.delta, scenario.ego.max_speed_mps,
                                          config.penalty_bins)
-        specs = [LearnerSpec("pi_star", "optimal", False, 0.0)]
-        if config.contingency:
-            specs += [LearnerSpec("pi1", "contingency", True, 0.0),
-                      LearnerSpec("pi1_rbinit", "contingency", True, config.beta)]
+        all_specs = {"pi1": LearnerSpec("pi1", "contingency", True, 0.0, 1),
+                     "pi1_rbinit": LearnerSpec("pi1_rbinit", "contingency", True, config.beta, 2)}
+        specs = [LearnerSpec("pi_star", "optimal", False, 0.0, 0)]
+        specs += [all_specs[name] for name in config.contingency]
         torch.manual_seed(config.seed)
-        root = np.random.SeedSequence(config.seed)
-        seeds = root.spawn(len(specs))
+        # Each learner's generators depend on the seed and its own index only: pi* is the
+        # same whichever contingency learners share the run (its experience never depends on
+        # theirs), which lets them train in separate processes.
+        children = np.random.SeedSequence(config.seed).spawn(3)
         self.actors = []
-        for spec, ss in zip(specs, seeds, strict=True):
+        for spec in specs:
+            ss = children[spec.seed_index]
             learner = DQNLearner(self.sim.observation_size, self.sim.n_actions, config.dqn(),
                                  int(ss.generate_state(1)[0]))
             self.actors.append(_Actor(spec, learner, self.sim, config.envs_per_policy,

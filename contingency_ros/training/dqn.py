@@ -19,16 +19,23 @@ from ..qnetwork import QNetwork
 from .replay import ReplayBuffer, Transitions
 
 
+def ddqn_target_from_q(q_next_online: torch.Tensor, q_next_target: torch.Tensor,
+                       reward: torch.Tensor, terminated: torch.Tensor,
+                       gamma: float) -> torch.Tensor:
+    """r + gamma (1 - terminated) Q'(o', argmax_a Q(o', a)) from both networks' Q(o', .) [B, A]."""
+    next_action = q_next_online.argmax(dim=1, keepdim=True)                 # [B, 1] from theta
+    next_value = q_next_target.gather(1, next_action).squeeze(1)            # [B] from theta'
+    return reward + gamma * (1.0 - terminated) * next_value
+
+
 def double_dqn_targets(online: nn.Module, target: nn.Module, batch: Transitions,
                        gamma: float) -> torch.Tensor:
-    """The regression target r + gamma (1 - terminated) Q'(o', argmax_a Q(o', a)), shape [B]."""
+    """The regression target of ``batch`` [B] (no gradient)."""
     next_obs = torch.as_tensor(batch.next_obs)
     with torch.no_grad():
-        next_action = online(next_obs).argmax(dim=1, keepdim=True)          # [B, 1] from theta
-        next_value = target(next_obs).gather(1, next_action).squeeze(1)     # [B] from theta'
-        reward = torch.as_tensor(batch.reward)
-        not_done = 1.0 - torch.as_tensor(batch.terminated)
-        return reward + gamma * not_done * next_value
+        return ddqn_target_from_q(online(next_obs), target(next_obs),
+                                  torch.as_tensor(batch.reward),
+                                  torch.as_tensor(batch.terminated), gamma)
 
 
 @dataclass(frozen=True)
@@ -52,7 +59,8 @@ class DQNLearner:
         self.online = QNetwork(observation_size, n_actions, config.hidden_sizes)
         self.target = copy.deepcopy(self.online)
         self.target.requires_grad_(False)
-        self.optimizer = torch.optim.Adam(self.online.parameters(), lr=config.learning_rate)
+        self.optimizer = torch.optim.Adam(self.online.parameters(), lr=config.learning_rate,
+                                          foreach=True)
         self.buffer = ReplayBuffer(config.buffer_capacity, observation_size)
         self.updates = 0
         self.rng = np.random.default_rng(seed)
@@ -68,8 +76,15 @@ class DQNLearner:
     def update(self) -> float:
         """One gradient step on a sampled minibatch; returns the loss."""
         batch = self.buffer.sample(self.config.batch_size, self.rng)
-        y = double_dqn_targets(self.online, self.target, batch, self.config.gamma)   # [B]
-        q = self.online(torch.as_tensor(batch.obs))                                   # [B, A]
+        n = self.config.batch_size
+        # One online pass over [o_t; o_{t+1}]: Q(o_t, .) for the loss, argmax over Q(o_{t+1}, .)
+        # for the Double-DQN target (same result as two passes, half the calls).
+        both = self.online(torch.as_tensor(np.concatenate([batch.obs, batch.next_obs])))
+        q, q_next_online = both[:n], both[n:].detach()                               # [B, A]
+        with torch.no_grad():
+            y = ddqn_target_from_q(q_next_online, self.target(torch.as_tensor(batch.next_obs)),
+                                   torch.as_tensor(batch.reward),
+                                   torch.as_tensor(batch.terminated), self.config.gamma)  # [B]
         q_taken = q.gather(1, torch.as_tensor(batch.action)[:, None]).squeeze(1)      # [B]
         loss = nn.functional.mse_loss(q_taken, y)   # the paper's squared TD error
         self.optimizer.zero_grad(set_to_none=True)

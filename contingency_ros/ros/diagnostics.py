@@ -1,0 +1,64 @@
+"""Diagnostics of a node on /diagnostics: problems published as they happen, plus a periodic
+summary with counters. Each problem is also logged (throttled per kind)."""
+
+from __future__ import annotations
+
+import time
+from collections import Counter
+from collections.abc import Mapping
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.node import Node
+
+from . import qos
+from .topics import DIAGNOSTICS
+
+OK = DiagnosticStatus.OK
+WARN = DiagnosticStatus.WARN
+ERROR = DiagnosticStatus.ERROR
+
+
+class Diagnostics:
+    """``problem(kind, text)`` reports one bad input or fault; ``summary(...)`` the node's state.
+
+    Status names are ``"<node>: <kind>"``; ``kind`` is a short token (``bad_observation``,
+    ``refused_weights``...) that tests and tools can match on.
+    """
+
+    LOG_EVERY_S = 2.0
+
+    def __init__(self, node: Node) -> None:
+        self._node = node
+        self._name = node.get_name()
+        self._pub = node.create_publisher(DiagnosticArray, DIAGNOSTICS, qos.DIAGNOSTICS)
+        self.counts: Counter[str] = Counter()
+        self._last_log: dict[str, float] = {}
+
+    def _publish(self, statuses: list[DiagnosticStatus]) -> None:
+        msg = DiagnosticArray(status=statuses)
+        msg.header.stamp = self._node.get_clock().now().to_msg()
+        self._pub.publish(msg)
+
+    def status(self, level: int, kind: str, text: str,
+               values: Mapping[str, object] | None = None) -> DiagnosticStatus:
+        return DiagnosticStatus(
+            level=level, name=f"{self._name}: {kind}", message=text[:500],
+            hardware_id=self._node.get_fully_qualified_name(),
+            values=[KeyValue(key=str(k), value=str(v)) for k, v in (values or {}).items()])
+
+    def problem(self, kind: str, text: str, level: int = WARN,
+                values: Mapping[str, object] | None = None) -> None:
+        """Count, log (at most every LOG_EVERY_S per kind) and publish one problem."""
+        self.counts[kind] += 1
+        now = time.monotonic()
+        if now - self._last_log.get(kind, -1e9) >= self.LOG_EVERY_S:
+            self._last_log[kind] = now
+            logger = self._node.get_logger()
+            suffix = f" ({self.counts[kind]} so far)" if self.counts[kind] > 1 else ""
+            (logger.error if level == ERROR else logger.warning)(f"{kind}: {text}{suffix}")
+        self._publish([self.status(level, kind, text, {"count": self.counts[kind],
+                                                        **(values or {})})])
+
+    def summary(self, level: int, text: str, values: Mapping[str, object]) -> None:
+        dropped = {f"problems.{k}": n for k, n in sorted(self.counts.items())}
+        self._publish([self.status(level, "status", text, {**values, **dropped})])

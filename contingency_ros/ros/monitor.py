@@ -1,0 +1,157 @@
+"""An observer of a running stack: episode events, planner decisions, the planner's policy set
+and diagnostics, collected per episode. Used by ``contingency-stack``, the bench and the tests.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import time
+from collections import Counter, deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.context import Context
+from rclpy.experimental import EventsExecutor
+from rclpy.node import Node
+from std_msgs.msg import String
+from std_srvs.srv import Trigger
+
+from . import qos, topics
+
+
+@dataclass
+class EpisodeRecord:
+    """One episode as the stack saw it: the sim's start and end events and the planner's
+    decisions (in decision order)."""
+
+    episode: int
+    seed: int | None = None
+    mu: list[int] | None = None
+    end: dict[str, Any] | None = None
+    chosen: dict[int, str] = field(default_factory=dict)      # decision index -> policy name
+    sources: Counter[str] = field(default_factory=Counter)
+
+    @property
+    def complete(self) -> bool:
+        """Ended, and every decision's message has arrived."""
+        return self.end is not None and len(self.chosen) >= int(self.end["steps"])
+
+    @property
+    def chosen_sequence(self) -> list[str]:
+        return [self.chosen[k] for k in sorted(self.chosen)]
+
+    @property
+    def policy_switches(self) -> int:
+        return sum(1 for a, b in itertools.pairwise(self.chosen_sequence) if a != b)
+
+    def as_dict(self) -> dict[str, Any]:
+        end = self.end or {}
+        return {"episode": self.episode, "seed": self.seed, "mu": self.mu,
+                "outcome": end.get("outcome"), "steps": end.get("steps"),
+                "score": end.get("score"), "late_commands": end.get("late_commands"),
+                "fallback_decisions": end.get("fallback_decisions"),
+                "policy_switches": self.policy_switches, "chosen": self.chosen_sequence,
+                "sources": dict(self.sources)}
+
+
+class StackMonitor(Node):
+    def __init__(self, context: Context | None = None, name: str = "contingency_stack_monitor",
+                 keep_decisions: int = 0) -> None:
+        super().__init__(name, context=context)
+        self.episodes: dict[int, EpisodeRecord] = {}
+        self.policies: dict[str, Any] | None = None         # latest /planner/policies
+        self.policy_history: list[tuple[float, dict[str, Any]]] = []
+        self.decisions: deque[tuple[float, dict[str, Any]]] = deque(maxlen=keep_decisions or 1)
+        self.keep_decisions = keep_decisions
+        self.decision_count = 0
+        self.diagnostics: deque[tuple[float, Any]] = deque(maxlen=5000)
+        self.create_subscription(String, topics.EPISODE, self._on_episode, qos.EPISODE)
+        self.create_subscription(String, topics.DECISION, self._on_decision, qos.DECISION)
+        self.create_subscription(String, topics.PLANNER_POLICIES, self._on_policies, qos.LATCHED)
+        self.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self._on_diagnostics,
+                                 qos.DIAGNOSTICS)
+        self.start_client = self.create_client(Trigger, topics.SIM_START)
+        self.executor_ = EventsExecutor(context=self.context)
+        self.executor_.add_node(self)
+
+    def record(self, episode: int) -> EpisodeRecord:
+        if episode not in self.episodes:
+            self.episodes[episode] = EpisodeRecord(episode)
+        return self.episodes[episode]
+
+    def _on_episode(self, msg: String) -> None:
+        event = json.loads(msg.data)
+        rec = self.record(int(event["episode"]))
+        if event["event"] == "start":
+            rec.seed, rec.mu = event.get("seed"), event.get("mu")
+        elif event["event"] == "end":
+            rec.end = event
+
+    def _on_decision(self, msg: String) -> None:
+        d = json.loads(msg.data)
+        self.decision_count += 1
+        if self.keep_decisions:
+            self.decisions.append((time.monotonic(), d))
+        rec = self.record(int(d["episode"]))
+        rec.chosen[int(d["decision"])] = str(d["chosen"])
+        rec.sources[str(d["source"])] += 1
+
+    def _on_policies(self, msg: String) -> None:
+        self.policies = json.loads(msg.data)
+        self.policy_history.append((time.monotonic(), self.policies))
+
+    def _on_diagnostics(self, msg: DiagnosticArray) -> None:
+        now = time.monotonic()
+        for status in msg.status:
+            self.diagnostics.append((now, status))
+
+    # ------------------------------------------------------------------------- waiting
+    def spin_for(self, seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while rclpy.ok(context=self.context):
+            left = end - time.monotonic()
+            if left <= 0:
+                return
+            self.executor_.spin_once(timeout_sec=min(left, 0.1))
+
+    def spin_until(self, done: Callable[[], bool], timeout_s: float,
+                   check: Callable[[], None] | None = None) -> bool:
+        """Spin until ``done()`` (True) or ``timeout_s`` passes (False); ``check`` runs on each
+        wake-up and may raise (e.g. a node died)."""
+        end = time.monotonic() + timeout_s
+        while rclpy.ok(context=self.context):
+            if done():
+                return True
+            if check is not None:
+                check()
+            left = end - time.monotonic()
+            if left <= 0:
+                return False
+            self.executor_.spin_once(timeout_sec=min(left, 0.05))
+        return False
+
+    def usable_policies(self) -> list[str]:
+        return list((self.policies or {}).get("usable", []))
+
+    def problems(self, kind: str, since: float = 0.0) -> list[Any]:
+        """Diagnostics statuses named ``"<node>: <kind>"`` received after ``since``."""
+        return [s for t, s in self.diagnostics if t >= since and s.name.endswith(": " + kind)]
+
+    def call_start(self, timeout_s: float = 10.0) -> tuple[bool, str]:
+        """Ask the sim to start its episodes (std_srvs/Trigger on /sim/start)."""
+        if not self.spin_until(self.start_client.service_is_ready, timeout_s):
+            return False, f"{topics.SIM_START} not available after {timeout_s:g} s"
+        future = self.start_client.call_async(Trigger.Request())
+        if not self.spin_until(future.done, timeout_s):
+            return False, f"{topics.SIM_START} did not answer within {timeout_s:g} s"
+        result = future.result()
+        assert result is not None
+        return bool(result.success), str(result.message)
+
+    def close(self) -> None:
+        self.executor_.shutdown()
+        self.destroy_node()

@@ -1,0 +1,53 @@
+"""QoS profiles of every topic of the stack (docs/runtime.md has the table)."""
+
+from __future__ import annotations
+
+from rclpy.duration import Duration
+from rclpy.qos import (
+    DurabilityPolicy,
+    HistoryPolicy,
+    LivelinessPolicy,
+    QoSProfile,
+    ReliabilityPolicy,
+)
+
+# Offered by a policy node's action publisher; the planner requests a longer lease (offered must
+# not exceed requested), and the requested lease is what sets the detection time after SIGKILL.
+POLICY_LIVELINESS_OFFERED_S = 0.5
+POLICY_LIVELINESS_REQUESTED_S = 0.75
+
+
+def _reliable(depth: int, latched: bool = False) -> QoSProfile:
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST, depth=depth, reliability=ReliabilityPolicy.RELIABLE,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
+
+
+# Per-decision data: reliable, so that lockstep never loses a step.
+STATE = _reliable(10)
+# Sim time: depth 1 (only the newest matters); reliable is compatible with the best-effort
+# subscription rclpy's TimeSource makes.
+CLOCK = _reliable(1)
+MARKERS = _reliable(1)
+# Episode events: a late joiner (planner, recorder, stack) gets the recent history.
+EPISODE = _reliable(50, latched=True)
+# Policy advertisement: description and weights are latched, one sample each.
+LATCHED = _reliable(1, latched=True)
+DECISION = _reliable(50)
+DIAGNOSTICS = _reliable(50)
+
+
+def action_publisher(lease_s: float = POLICY_LIVELINESS_OFFERED_S) -> QoSProfile:
+    """A policy node's action publisher: AUTOMATIC liveliness, so a SIGKILLed node is noticed
+    after the subscriber's lease instead of Fast DDS's 20 s participant lease."""
+    q = _reliable(10)
+    q.liveliness = LivelinessPolicy.AUTOMATIC
+    q.liveliness_lease_duration = Duration(seconds=lease_s)
+    return q
+
+
+def action_subscription(lease_s: float = POLICY_LIVELINESS_REQUESTED_S) -> QoSProfile:
+    q = _reliable(10)
+    q.liveliness = LivelinessPolicy.AUTOMATIC
+    q.liveliness_lease_duration = Duration(seconds=lease_s)
+    return q

@@ -1,0 +1,114 @@
+"""How every node of the stack is run: environment hygiene, typed parameter declaration with
+descriptors, and the spin loop.
+
+The loop is ``EventsExecutor.spin_once`` driven by the node's own wake-up time: EventsExecutor
+is several times cheaper than SingleThreadedExecutor, but its ``spin()`` is broken in these
+wheels (ROS_NOTES.md), and each node has wall-clock deadlines (lockstep command timeout, action
+deadline, graph polling) that must not follow sim time.
+"""
+
+from __future__ import annotations
+
+import sys
+import traceback
+from collections.abc import Callable, Sequence
+from typing import Any, Protocol
+
+import rclpy
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.exceptions import (
+    InvalidParameterTypeException,
+    InvalidParameterValueException,
+    ParameterException,
+)
+from rclpy.executors import ExternalShutdownException
+from rclpy.experimental import EventsExecutor
+from rclpy.node import Node
+
+from .runtime_env import prepare_environment
+
+
+class ParameterError(ValueError):
+    """A parameter given at start-up is invalid; the text says which, the value and why."""
+
+
+def describe(text: str, *, read_only: bool = False,
+             float_range: tuple[float, float] | None = None,
+             int_range: tuple[int, int] | None = None,
+             choices: Sequence[str] | None = None) -> ParameterDescriptor:
+    if choices:
+        text = f"{text} One of: {', '.join(choices)}."
+    d = ParameterDescriptor(description=text, read_only=read_only)
+    if float_range is not None:
+        d.floating_point_range = [FloatingPointRange(from_value=float(float_range[0]),
+                                                     to_value=float(float_range[1]), step=0.0)]
+    if int_range is not None:
+        d.integer_range = [IntegerRange(from_value=int(int_range[0]),
+                                        to_value=int(int_range[1]), step=0)]
+    if choices:
+        d.additional_constraints = f"one of {list(choices)}"
+    return d
+
+
+def declare(node: Node, name: str, default: Any, descriptor: ParameterDescriptor,
+            choices: Sequence[str] | None = None) -> Any:
+    """Declare one parameter and return its value; a value outside its range or choices, or of
+    the wrong type, raises ParameterError naming the parameter."""
+    try:
+        value = node.declare_parameter(name, default, descriptor).value
+    except (InvalidParameterValueException, InvalidParameterTypeException,
+            ParameterException) as exc:
+        raise ParameterError(f"parameter '{name}': {exc}") from None
+    if choices is not None and value not in choices:
+        raise ParameterError(f"parameter '{name}' = {value!r}: must be one of "
+                               f"{', '.join(choices)}")
+    return value
+
+
+class LoopNode(Protocol):
+    """What ``spin`` needs from a node: when to wake at the latest, and what to do then."""
+
+    def wake_timeout_s(self) -> float: ...
+
+    def on_wake(self) -> None: ...
+
+
+def spin(args: Sequence[str] | None, make_node: Callable[[], Node], prog: str) -> int:
+    """The Jazzy ``main`` shape around a LoopNode: init, build (a refused parameter exits 2
+    with the reason), spin until shutdown or Ctrl-C, destroy, try_shutdown."""
+    prepare_environment()
+    rclpy.init(args=list(args) if args is not None else None)
+    node: Node | None = None
+    executor = None
+    code = 0
+    try:
+        node = make_node()
+        executor = EventsExecutor()
+        executor.add_node(node)
+        loop: Any = node
+        failures = 0
+        while rclpy.ok():
+            try:
+                executor.spin_once(timeout_sec=max(0.0, loop.wake_timeout_s()))
+                loop.on_wake()
+            except (KeyboardInterrupt, ExternalShutdownException):
+                raise
+            except Exception:
+                if not rclpy.ok():      # a callback racing the shutdown: nothing to report
+                    break
+                # A bug must not take the node down with it: log it and keep serving.
+                failures += 1
+                node.get_logger().error(f"unexpected error #{failures}:\n"
+                                        f"{traceback.format_exc()}")
+    except ParameterError as exc:
+        print(f"{prog}: {exc}", file=sys.stderr)
+        code = 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if executor is not None:
+            executor.shutdown()
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code

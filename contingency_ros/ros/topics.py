@@ -1,0 +1,75 @@
+"""Topic and service names of the stack, and the decision label that ties messages together.
+
+Every message about decision j of episode k carries the label ``"e<k>/d<j>"``: the scene's
+``header.frame_id``, the observation's and the actions' ``layout.dim[0].label``, the command's
+``header.frame_id``. Labels order as (episode, decision).
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+CLOCK = "/clock"
+SCENE = "/sim/scene"
+OBSERVATION = "/sim/observation"
+EGO_ODOM = "/sim/ego_odom"
+MARKERS = "/sim/markers"
+EPISODE = "/sim/episode"
+SIM_START = "/sim/start"            # std_srvs/Trigger: start the episodes (autostart false)
+COMMAND = "/planner/command"
+DECISION = "/planner/decision"
+PLANNER_POLICIES = "/planner/policies"
+DIAGNOSTICS = "/diagnostics"
+
+POLICY_PREFIX = "/policy/"
+POLICY_LEAVES = ("action", "description", "weights")
+POLICY_NAME_PATTERN = r"[A-Za-z][A-Za-z0-9_]{0,62}"
+_POLICY_NAME = re.compile(rf"^{POLICY_NAME_PATTERN}$")
+_POLICY_TOPIC = re.compile(rf"^/policy/({POLICY_NAME_PATTERN})/(action|description|weights)$")
+_LABEL = re.compile(r"^e(\d{1,9})/d(\d{1,9})$")
+
+MAP_FRAME = "map"
+EGO_FRAME = "ego"
+
+
+def valid_policy_name(name: str) -> bool:
+    """A policy name is one ROS topic token: a letter, then letters, digits or underscores."""
+    return bool(_POLICY_NAME.match(name))
+
+
+def policy_topic(name: str, leaf: str) -> str:
+    """``/policy/<name>/<leaf>`` for leaf in action, description, weights."""
+    if leaf not in POLICY_LEAVES:
+        raise ValueError(f"policy topic leaf must be one of {POLICY_LEAVES}, got {leaf!r}")
+    if not valid_policy_name(name):
+        raise ValueError(f"policy name {name!r} is not a valid topic token "
+                         f"(pattern {POLICY_NAME_PATTERN})")
+    return f"{POLICY_PREFIX}{name}/{leaf}"
+
+
+def parse_policy_topic(topic: str) -> tuple[str, str] | None:
+    """(name, leaf) of a ``/policy/<name>/<leaf>`` topic, None for any other topic."""
+    m = _POLICY_TOPIC.match(topic)
+    return (m.group(1), m.group(2)) if m else None
+
+
+class LabelError(ValueError):
+    """A decision label is not of the form ``e<episode>/d<decision>``."""
+
+
+@dataclass(frozen=True, order=True)
+class Label:
+    episode: int
+    decision: int
+
+    def __str__(self) -> str:
+        return f"e{self.episode}/d{self.decision}"
+
+    @classmethod
+    def parse(cls, text: str) -> Label:
+        m = _LABEL.match(text)
+        if m is None:
+            shown = text if len(text) <= 40 else text[:40] + "..."
+            raise LabelError(f"label {shown!r} is not of the form e<episode>/d<decision>")
+        return cls(int(m.group(1)), int(m.group(2)))

@@ -1,0 +1,548 @@
+"""planner_node: hierarchical contingency planning over the policies it discovers.
+
+It polls the ROS graph for /policy/<name>/description topics and subscribes to each policy's
+description, weights and action. From the latched weights it builds a *mirror* of the policy
+(``decode_checkpoint`` verifies the digest, layout and scenario; a bad one is refused with a
+diagnostic) for the rollouts. A policy is usable while its action publisher is alive (QoS
+liveliness, so a SIGKILLed node is dropped after one lease) and its mirror matches its current
+description. Usable policies are ordered by role (optimal, contingency, other), then name.
+
+For each /sim/scene (decision label ``e<k>/d<j>``) it runs ``HierarchicalController.act`` (belief
+update + batched rollouts of every usable mirror) and publishes /planner/command. The command is
+the action the chosen policy node served for this label if it arrives within
+``action_deadline_s`` (wall) of the scene and agrees with the mirror; otherwise the mirror's
+action (``"source": "mirror"``, with the reason). With no usable policy the safe fallback
+(``SafeFallbackPolicy``) drives (``"source": "fallback"``), reported in the decision message and
+on /diagnostics. The controller is reset at each episode start event with the planner stream of
+``episode_rngs(seed, episode)``, so that in lockstep the stack reproduces offline H-control.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections import Counter, OrderedDict
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from geometry_msgs.msg import AccelStamped
+from numpy.typing import NDArray
+from rclpy.event_handler import QoSLivelinessChangedInfo, SubscriptionEventCallbacks
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.serialization import serialize_message
+from rclpy.subscription import Subscription
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float32MultiArray, String, UInt8MultiArray
+
+from contingency_ros.controller import ControlStep, HierarchicalController
+from contingency_ros.episodes import episode_initial_state, episode_rngs
+from contingency_ros.planner import ContingencyPlanner
+from contingency_ros.ros import qos, topics
+from contingency_ros.ros.convert import (
+    MessageError,
+    Scene,
+    SceneCodec,
+    ServedAction,
+    command_msg,
+    json_msg,
+    parse_action,
+    parse_episode_event,
+    parse_json,
+    parse_observation,
+    parse_weights,
+)
+from contingency_ros.ros.diagnostics import ERROR, OK, WARN, Diagnostics
+from contingency_ros.ros.fallback import SafeFallbackPolicy
+from contingency_ros.ros.runtime import ParameterError, declare, describe
+from contingency_ros.ros.topics import Label
+from contingency_ros.scenario import ScenarioError, load_scenario
+from contingency_ros.simulator import Simulator
+
+if TYPE_CHECKING:
+    from contingency_ros.qnetwork import GreedyQPolicy
+
+ROLE_ORDER = {"optimal": 0, "contingency": 1, "other": 2}
+KEEP_LABELS = 8     # served actions / observations kept per policy, newest labels
+
+
+def _bounded_put(d: OrderedDict[Label, Any], key: Label, value: Any) -> None:
+    d[key] = value
+    while len(d) > KEEP_LABELS:
+        d.popitem(last=False)
+
+
+@dataclass
+class PolicyEntry:
+    """What the planner knows of one /policy/<name>."""
+
+    name: str
+    subscriptions: list[Subscription] = field(default_factory=list)
+    description: dict[str, Any] | None = None
+    weights: bytes | None = None
+    weights_claimed: str | None = None
+    mirror: GreedyQPolicy | None = None
+    mirror_digest: str | None = None
+    refused: str | None = None          # why its current checkpoint was refused
+    alive_count: int | None = None      # from liveliness events; None until the first
+    publishers: int = 0                 # action publishers in the graph (last poll)
+    actions: OrderedDict[Label, ServedAction] = field(default_factory=OrderedDict)
+
+    @property
+    def role(self) -> str:
+        return str((self.description or {}).get("role", ""))
+
+    @property
+    def digest(self) -> str | None:
+        d = (self.description or {}).get("weights_sha256")
+        return d if isinstance(d, str) else None
+
+    @property
+    def alive(self) -> bool:
+        return self.alive_count > 0 if self.alive_count is not None else self.publishers > 0
+
+    def state(self) -> str:
+        if self.description is None:
+            return "no_description"
+        if not self.alive:
+            return "not_alive"
+        if self.refused is not None:
+            return "refused"
+        if self.mirror is None or self.mirror_digest != self.digest:
+            return "waiting_for_weights"
+        return "usable"
+
+    @property
+    def usable(self) -> bool:
+        return self.state() == "usable"
+
+
+@dataclass
+class Pending:
+    """A decision planned, waiting (at most until ``deadline``) for the chosen node's action."""
+
+    scene: Scene
+    received: float                     # wall time the scene arrived
+    deadline: float
+    step: ControlStep
+    used: list[PolicyEntry]             # the policies planned over, in order
+    chosen: PolicyEntry | None          # None: fallback
+
+
+class PlannerNode(Node):
+    scenario_path: str
+    action_deadline_s: float
+    graph_poll_period_s: float
+    samples: int
+    liveliness_lease_s: float
+    max_weights_bytes: int
+    episode_event_wait_s: float
+    allow_other_scenario: bool
+    diagnostics_period_s: float
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__("planner_node", **kwargs)
+        self._declare_parameters()
+        try:
+            self.scenario = load_scenario(self.scenario_path or None)
+        except ScenarioError as exc:
+            raise ParameterError(f"parameter 'scenario': {exc}") from None
+        self.sim = Simulator(self.scenario)
+        self.codec = SceneCodec(self.scenario.targets.count, self.scenario.ego.max_speed_mps)
+        self.fallback = SafeFallbackPolicy(self.sim)
+        self.controller = HierarchicalController(
+            self.sim, [self.fallback], np.random.default_rng(0),
+            ContingencyPlanner(self.sim, self.samples or None))
+        self.diag = Diagnostics(self)
+        self.pub_command = self.create_publisher(AccelStamped, topics.COMMAND, qos.STATE)
+        self.pub_decision = self.create_publisher(String, topics.DECISION, qos.DECISION)
+        self.pub_policies = self.create_publisher(String, topics.PLANNER_POLICIES, qos.LATCHED)
+        self.create_subscription(JointState, topics.SCENE, self._on_scene, qos.STATE)
+        self.create_subscription(Float32MultiArray, topics.OBSERVATION, self._on_observation,
+                                 qos.STATE)
+        self.create_subscription(String, topics.EPISODE, self._on_episode, qos.EPISODE)
+        self.add_post_set_parameters_callback(self._apply_change)
+
+        self.entries: dict[str, PolicyEntry] = {}
+        self.episode: int | None = None          # from the latest start event
+        self.seed: int | None = None
+        self.last_label: Label | None = None
+        self.last_stamp_ns = -1
+        self.held: tuple[Scene, float] | None = None   # a scene waiting for its start event
+        self.pending: Pending | None = None
+        self.wire_obs: OrderedDict[Label, NDArray[np.float32]] = OrderedDict()
+        self.scene_obs: OrderedDict[Label, NDArray[np.float32]] = OrderedDict()
+        self.mismatch_reported: OrderedDict[Label, bool] = OrderedDict()
+        self.sources: Counter[str] = Counter()
+        self.decisions = 0
+        self.next_poll = 0.0
+        self.next_summary = 0.0
+        self._published_policies = ""
+        self._warm_up()
+        self._publish_policies()
+        self.get_logger().info(f"planning with M = {self.controller.planner.samples}, action "
+                               f"deadline {self.action_deadline_s * 1e3:g} ms")
+
+    # ----------------------------------------------------------------------- parameters
+    def _declare_parameters(self) -> None:
+        self.scenario_path = declare(self, "scenario", "", describe(
+            "Scenario YAML the planner models; empty = the packaged left turn.", read_only=True))
+        self.action_deadline_s = declare(self, "action_deadline_s", 0.05, describe(
+            "Wall seconds after a scene to wait for the chosen node's action; then the mirror's "
+            "action is used.", float_range=(0.0, 10.0)))
+        self.graph_poll_period_s = declare(self, "graph_poll_period_s", 0.25, describe(
+            "Wall seconds between looks at the graph for policies arriving or leaving.",
+            float_range=(0.01, 10.0)))
+        self.samples = declare(self, "samples", 0, describe(
+            "M, configurations rolled out per policy; 0 = the scenario's planner.samples.",
+            read_only=True, int_range=(0, 1_000_000)))
+        self.liveliness_lease_s = declare(self, "liveliness_lease_s",
+                                          qos.POLICY_LIVELINESS_REQUESTED_S, describe(
+            "Liveliness lease requested on policy action topics: a policy whose node stops "
+            "asserting for this long is dropped.", read_only=True, float_range=(0.05, 60.0)))
+        self.max_weights_bytes = declare(self, "max_weights_bytes", 16 << 20, describe(
+            "Largest weights message accepted (bytes).", read_only=True,
+            int_range=(1, 1 << 30)))
+        self.episode_event_wait_s = declare(self, "episode_event_wait_s", 0.5, describe(
+            "Wall seconds a scene of a new episode waits for its start event (which seeds the "
+            "planner) before planning unseeded.", float_range=(0.0, 60.0)))
+        self.allow_other_scenario = declare(self, "allow_other_scenario", False, describe(
+            "Mirror checkpoints trained on another scenario digest.", read_only=True))
+        self.diagnostics_period_s = declare(self, "diagnostics_period_s", 1.0, describe(
+            "Wall seconds between status summaries on /diagnostics.",
+            float_range=(0.05, 3600.0)))
+
+    def _apply_change(self, params: list[Parameter]) -> None:
+        for p in params:
+            if p.name in ("action_deadline_s", "graph_poll_period_s", "episode_event_wait_s",
+                          "diagnostics_period_s"):
+                setattr(self, p.name, float(p.value))
+
+    def _warm_up(self) -> None:
+        """Compile and allocate before the first real decision (numba, first serialisation)."""
+        state = episode_initial_state(self.sim, 0, 0)
+        self.controller.act(self.sim.perceive(state), policies=[self.fallback])
+        self.controller.reset(self.scenario.targets.count)
+        for msg in (AccelStamped(), String(data="{}")):
+            serialize_message(msg)
+
+    # ------------------------------------------------------------------------- policies
+    def _poll_graph(self) -> None:
+        for topic, types in self.get_topic_names_and_types():
+            parsed = topics.parse_policy_topic(topic)
+            if (parsed is None or parsed[1] != "description" or parsed[0] in self.entries
+                    or "std_msgs/msg/String" not in types or self.count_publishers(topic) == 0):
+                continue
+            self._add_entry(parsed[0])
+        for entry in list(self.entries.values()):
+            entry.publishers = self.count_publishers(topics.policy_topic(entry.name, "action"))
+            described = self.count_publishers(topics.policy_topic(entry.name, "description"))
+            if entry.publishers == 0 and described == 0:
+                self._remove_entry(entry, "left the graph")
+        self._publish_policies()
+
+    def _add_entry(self, name: str) -> None:
+        entry = PolicyEntry(name)
+        self.entries[name] = entry
+        events = SubscriptionEventCallbacks(
+            liveliness=lambda info: self._on_liveliness(entry, info))
+        entry.subscriptions = [
+            self.create_subscription(String, topics.policy_topic(name, "description"),
+                                     lambda m: self._on_description(entry, m), qos.LATCHED),
+            self.create_subscription(UInt8MultiArray, topics.policy_topic(name, "weights"),
+                                     lambda m: self._on_weights(entry, m), qos.LATCHED),
+            self.create_subscription(Float32MultiArray, topics.policy_topic(name, "action"),
+                                     lambda m: self._on_action(entry, m),
+                                     qos.action_subscription(self.liveliness_lease_s),
+                                     event_callbacks=events),
+        ]
+        self.get_logger().info(f"discovered policy {name}")
+
+    def _remove_entry(self, entry: PolicyEntry, why: str) -> None:
+        for sub in entry.subscriptions:
+            self.destroy_subscription(sub)
+        del self.entries[entry.name]
+        self.get_logger().info(f"policy {entry.name} {why}")
+
+    def _on_liveliness(self, entry: PolicyEntry, info: QoSLivelinessChangedInfo) -> None:
+        was = entry.usable
+        entry.alive_count = int(info.alive_count)
+        if was and not entry.alive:
+            self.diag.problem("policy_lost", f"policy {entry.name}: action publisher lost "
+                              "liveliness; dropped", values={"policy": entry.name})
+        self._publish_policies()
+
+    def _on_description(self, entry: PolicyEntry, msg: String) -> None:
+        try:
+            desc = parse_json(msg, f"policy {entry.name} description")
+            role, digest = desc.get("role"), desc.get("weights_sha256")
+            if desc.get("name") != entry.name:
+                raise MessageError(f"policy {entry.name} description: names policy "
+                                   f"{desc.get('name')!r}")
+            if role not in ROLE_ORDER:
+                raise MessageError(f"policy {entry.name} description: role {role!r} is not one "
+                                   f"of {list(ROLE_ORDER)}")
+            if not isinstance(digest, str) or len(digest) != 64:
+                raise MessageError(f"policy {entry.name} description: weights_sha256 "
+                                   f"{digest!r} is not a SHA-256 hex digest")
+            if not isinstance(desc.get("metadata"), dict):
+                raise MessageError(f"policy {entry.name} description: no metadata object")
+        except MessageError as exc:
+            self.diag.problem("bad_description", str(exc), values={"policy": entry.name})
+            return
+        if entry.digest != digest:
+            entry.refused = None
+        entry.description = desc
+        self._try_mirror(entry)
+
+    def _on_weights(self, entry: PolicyEntry, msg: UInt8MultiArray) -> None:
+        try:
+            entry.weights, entry.weights_claimed = parse_weights(msg, self.max_weights_bytes)
+        except MessageError as exc:
+            self.diag.problem("refused_weights", f"policy {entry.name}: {exc}", ERROR,
+                              values={"policy": entry.name})
+            return
+        entry.refused = None
+        self._try_mirror(entry)
+
+    def _try_mirror(self, entry: PolicyEntry) -> None:
+        from contingency_ros.checkpoint import CheckpointError, decode_checkpoint
+
+        digest = entry.digest
+        if (digest is None or entry.weights is None or entry.mirror_digest == digest
+                or entry.refused is not None):
+            self._publish_policies()
+            return
+        if entry.weights_claimed is not None and entry.weights_claimed != digest:
+            # Weights of another checkpoint than the description (a reload in flight).
+            self._publish_policies()
+            return
+        assert entry.description is not None
+        try:
+            ckpt = decode_checkpoint(entry.weights, json.dumps(entry.description["metadata"]),
+                                     self.scenario, self.allow_other_scenario,
+                                     f"policy {entry.name}")
+            if ckpt.digest != digest:
+                raise CheckpointError(f"policy {entry.name}: metadata digest {ckpt.digest[:12]}"
+                                      f"... differs from the description's {digest[:12]}...")
+        except CheckpointError as exc:
+            entry.refused = str(exc)
+            self.diag.problem("refused_weights", str(exc), ERROR, values={"policy": entry.name})
+        else:
+            entry.mirror, entry.mirror_digest = ckpt.policy(), digest
+            self.get_logger().info(f"mirrored policy {entry.name} ({entry.role}), weights "
+                                   f"{digest[:12]}...")
+        self._publish_policies()
+
+    def ordered_usable(self) -> list[PolicyEntry]:
+        return sorted((e for e in self.entries.values() if e.usable),
+                      key=lambda e: (ROLE_ORDER.get(e.role, 9), e.name))
+
+    def _publish_policies(self) -> None:
+        listing = [{"name": e.name, "role": e.role, "weights_sha256": e.digest,
+                    "state": e.state(), "alive": e.alive, "reason": e.refused}
+                   for e in sorted(self.entries.values(), key=lambda e: e.name)]
+        usable = [e.name for e in self.ordered_usable()]
+        text = json.dumps({"usable": usable, "policies": listing}, sort_keys=True)
+        if text != self._published_policies:
+            self._published_policies = text
+            payload = json.loads(text)
+            payload["wall_time_s"] = time.time()
+            self.pub_policies.publish(json_msg(payload))
+            self.get_logger().info(f"usable policies: {usable or 'none (fallback)'}")
+
+    def _on_action(self, entry: PolicyEntry, msg: Float32MultiArray) -> None:
+        try:
+            served = parse_action(msg, self.sim.n_actions)
+        except MessageError as exc:
+            self.diag.problem("bad_action", f"policy {entry.name}: {exc}",
+                              values={"policy": entry.name})
+            return
+        _bounded_put(entry.actions, served.label, served)
+        p = self.pending
+        if p is not None and p.chosen is entry and p.scene.label == served.label:
+            self._finish(served)
+
+    # ---------------------------------------------------------------------- episodes, scenes
+    def _on_episode(self, msg: String) -> None:
+        try:
+            event = parse_episode_event(msg)
+        except MessageError as exc:
+            self.diag.problem("bad_episode_event", str(exc))
+            return
+        if event["event"] != "start":
+            return
+        self._begin_episode(event["episode"], event["seed"])
+        if self.held is not None and self.held[0].label.episode == self.episode:
+            scene, received = self.held
+            self.held = None
+            self._decide(scene, received)
+
+    def _begin_episode(self, episode: int, seed: int | None) -> None:
+        self.episode, self.seed = episode, seed
+        self.controller.reset(self.scenario.targets.count)
+        # The planner stream of the episode, as offline H-control draws it.
+        self.controller.rng = (episode_rngs(seed, episode)[1] if seed is not None
+                               else np.random.default_rng())
+        self.last_label = Label(episode, -1)
+        self.last_stamp_ns = -1
+
+    def _on_observation(self, msg: Float32MultiArray) -> None:
+        try:
+            label, obs = parse_observation(msg, self.sim.observation_size)
+        except MessageError as exc:
+            self.diag.problem("bad_observation", str(exc))
+            return
+        if label in self.wire_obs:
+            self.diag.problem("duplicate_label", f"observation {label} received twice")
+            return
+        _bounded_put(self.wire_obs, label, obs)
+        self._check_observation(label)
+
+    def _check_observation(self, label: Label) -> bool | None:
+        """Whether the observation on the wire equals the one the scene implies (None: one of
+        them has not arrived). A mismatch means the policy nodes saw something else."""
+        wire, ours = self.wire_obs.get(label), self.scene_obs.get(label)
+        if wire is None or ours is None:
+            return None
+        same = bool(np.allclose(wire, ours, rtol=0.0, atol=1e-6))
+        if not same and label not in self.mismatch_reported:
+            _bounded_put(self.mismatch_reported, label, True)
+            self.diag.problem("observation_mismatch", f"observation {label} differs from the "
+                              "one its scene implies; served actions for it are not trusted")
+        return same
+
+    def _on_scene(self, msg: JointState) -> None:
+        received = time.monotonic()
+        try:
+            scene = self.codec.parse(msg)
+        except MessageError as exc:
+            self.diag.problem("bad_scene", str(exc))
+            return
+        label = scene.label
+        if self.last_label is not None and label <= self.last_label:
+            kind = "duplicate_label" if label == self.last_label else "out_of_order_label"
+            self.diag.problem(kind, f"scene {label} after {self.last_label}: dropped")
+            return
+        if scene.stamp_ns < self.last_stamp_ns:
+            self.diag.problem("out_of_order_stamp", f"scene {label}: stamp {scene.stamp_ns} ns "
+                              f"is older than the previous scene's {self.last_stamp_ns} ns")
+            return
+        if self.episode is None or label.episode > self.episode:
+            # Its start event (which seeds the planner) has not arrived yet: hold it briefly.
+            self.held = (scene, received)
+            return
+        if label.episode < self.episode:
+            self.diag.problem("out_of_order_label", f"scene {label} belongs to an episode "
+                              f"before the current one ({self.episode})")
+            return
+        self._decide(scene, received)
+
+    # ------------------------------------------------------------------------- deciding
+    def _decide(self, scene: Scene, received: float) -> None:
+        if self.pending is not None:
+            self._finish(None)
+        self.last_label, self.last_stamp_ns = scene.label, scene.stamp_ns
+        applied = np.flatnonzero(np.abs(self.sim.accelerations_mps2
+                                        - scene.applied_accel_mps2) <= 1e-6)
+        if applied.size == 1 and scene.label.decision > 0:
+            self.controller.record_applied(int(applied[0]))   # what the sim really applied
+        used = self.ordered_usable()
+        policies = [e.mirror for e in used if e.mirror is not None]
+        step = self.controller.act(scene.state, policies=policies or [self.fallback])
+        _bounded_put(self.scene_obs, scene.label, self.sim.observation(scene.state))
+        self._check_observation(scene.label)
+        chosen = used[step.policy_index] if used else None
+        self.pending = Pending(scene, received, received + self.action_deadline_s, step, used,
+                               chosen)
+        if chosen is None:
+            self.diag.problem("no_usable_policy", f"decision {scene.label}: no usable policy; "
+                              "safe fallback drives", ERROR)
+            self._finish(None)
+        elif scene.label in chosen.actions:
+            self._finish(chosen.actions[scene.label])
+
+    def _finish(self, served: ServedAction | None) -> None:
+        p = self.pending
+        assert p is not None
+        self.pending = None
+        label = p.scene.label
+        action = p.step.action
+        reason = None
+        if p.chosen is None:
+            source = "fallback"
+        elif served is None:
+            source, reason = "mirror", (
+                f"no action from {p.chosen.name} within {self.action_deadline_s * 1e3:g} ms")
+        elif served.digest is not None and served.digest != p.chosen.mirror_digest:
+            source, reason = "mirror", f"{p.chosen.name} served with weights not yet mirrored"
+        elif self._check_observation(label) is False:
+            source, reason = "mirror", f"{p.chosen.name} acted on a wrong observation"
+        elif served.action != action:
+            source, reason = "mirror", (f"{p.chosen.name} served action {served.action}, its "
+                                        f"mirror chose {action}")
+            self.diag.problem("served_action_mismatch", f"decision {label}: {reason}")
+        else:
+            source = "policy_node"
+        accel = float(self.sim.accelerations_mps2[action])
+        self.pub_command.publish(command_msg(label, p.scene.stamp_ns, accel))
+        latency_ms = (time.monotonic() - p.received) * 1e3
+        self.sources[source] += 1
+        self.decisions += 1
+        d = p.step.decision
+        payload: dict[str, Any] = {
+            "label": str(label), "episode": label.episode, "decision": label.decision,
+            "seed": self.seed, "stamp_s": p.scene.stamp_ns / 1e9,
+            "policies": [{"name": e.name, "role": e.role, "weights_sha256": e.mirror_digest,
+                          "collision_rate": float(d.collision_rate[i])}
+                         for i, e in enumerate(p.used)],
+            "chosen": p.chosen.name if p.chosen is not None else "fallback",
+            "source": source, "action": action, "accel_mps2": accel,
+            "served_action": served.action if served is not None else None,
+            "belief": [round(float(x), 6) for x in d.belief.p_aggressive()],
+            "configurations": d.configurations, "enumerated": d.enumerated,
+            "rollout_decisions": d.rollout_decisions,
+            "compute_time_ms": round(d.compute_time_s * 1e3, 3),
+            "latency_ms": round(latency_ms, 3),
+            "observation_consistent": self._check_observation(label),
+        }
+        if p.chosen is None:
+            payload["fallback_collision_rate"] = float(d.collision_rate[0])
+        if reason is not None:
+            payload["reason"] = reason
+        self.pub_decision.publish(json_msg(payload))
+
+    # ------------------------------------------------------------------------- the loop
+    def wake_timeout_s(self) -> float:
+        now = time.monotonic()
+        wake = min(self.next_poll, self.next_summary)
+        if self.pending is not None:
+            wake = min(wake, self.pending.deadline)
+        if self.held is not None:
+            wake = min(wake, self.held[1] + self.episode_event_wait_s)
+        return wake - now
+
+    def on_wake(self) -> None:
+        now = time.monotonic()
+        if self.pending is not None and now >= self.pending.deadline:
+            self._finish(None)
+        if self.held is not None and now >= self.held[1] + self.episode_event_wait_s:
+            scene, received = self.held
+            self.held = None
+            self.diag.problem("no_start_event", f"scene {scene.label}: no start event for "
+                              f"episode {scene.label.episode}; planning unseeded")
+            self._begin_episode(scene.label.episode, None)
+            self._decide(scene, received)
+        if now >= self.next_poll:
+            self.next_poll = now + self.graph_poll_period_s
+            self._poll_graph()
+        if now >= self.next_summary:
+            self.next_summary = now + self.diagnostics_period_s
+            usable = [e.name for e in self.ordered_usable()]
+            self.diag.summary(OK if usable else WARN,
+                              f"usable policies: {', '.join(usable) or 'none (fallback)'}", {
+                "decisions": self.decisions, **{f"source.{k}": n for k, n in
+                                                sorted(self.sources.items())},
+                "episode": self.episode if self.episode is not None else "",
+                "seed": self.seed if self.seed is not None else ""})

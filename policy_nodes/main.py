@@ -1,0 +1,19 @@
+"""Entry point: ``policy_node --ros-args -r __node:=<node> -p checkpoint:=models/pi_star
+-p role:=optimal`` (also ``ros2 run contingency_ros policy_node``)."""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Sequence
+
+
+def main(args: Sequence[str] | None = None) -> int:
+    from contingency_ros.ros.runtime import spin
+
+    from .node import PolicyNode
+
+    return spin(args, PolicyNode, "policy_node")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

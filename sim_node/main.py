@@ -1,0 +1,18 @@
+"""Entry point: ``sim_node [--ros-args ...]`` (also ``ros2 run contingency_ros sim_node``)."""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Sequence
+
+
+def main(args: Sequence[str] | None = None) -> int:
+    from contingency_ros.ros.runtime import spin
+
+    from .node import SimNode
+
+    return spin(args, SimNode, "sim_node")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,343 @@
+"""sim_node: the left-turn simulator as a ROS 2 node.
+
+Each decision it publishes /clock (its own simulated time), the perceived scene (/sim/scene),
+the policies' observation (/sim/observation) and the ego's odometry, all labelled
+``e<episode>/d<decision>``; markers at most every ``marker_period_s`` of wall time; episode
+events on /sim/episode. It applies the acceleration of the /planner/command with the current
+label and steps the library's ``Simulator``.
+
+Modes: ``lockstep`` advances as soon as the command for the current decision arrives; with none
+within ``command_timeout_s`` (wall) it applies the safe fallback (``SafeFallbackPolicy``) and
+counts a fallback decision. ``realtime`` steps at ``realtime_rate_hz``: the command for the
+current decision if it arrived, else the previous command holds (a late command); with no
+command in the episode yet, or none for ``command_timeout_s``, the fallback.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+from geometry_msgs.msg import AccelStamped
+from nav_msgs.msg import Odometry
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float32MultiArray, String
+from std_srvs.srv import Trigger
+from visualization_msgs.msg import MarkerArray
+
+from contingency_ros.episodes import EVALUATION_P_AGGRESSIVE, episode_initial_state
+from contingency_ros.ros import qos, topics
+from contingency_ros.ros.convert import (
+    MarkerBuilder,
+    MessageError,
+    SceneCodec,
+    clock_msg,
+    json_msg,
+    observation_msg,
+    odom_msg,
+    parse_command,
+    time_ns,
+)
+from contingency_ros.ros.diagnostics import OK, WARN, Diagnostics
+from contingency_ros.ros.fallback import SafeFallbackPolicy
+from contingency_ros.ros.runtime import ParameterError, declare, describe
+from contingency_ros.ros.topics import Label
+from contingency_ros.scenario import ScenarioError, load_scenario
+from contingency_ros.simulator import SimState, Simulator
+
+MODES = ("lockstep", "realtime")
+SIM_TIME_START_NS = 1_000_000_000   # sim time starts at 1 s: a zero stamp reads as "unset"
+
+
+class SimNode(Node):
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__("sim_node", **kwargs)
+        self._declare_parameters()
+        try:
+            scenario = load_scenario(self.scenario_path or None)
+        except ScenarioError as exc:
+            raise ParameterError(f"parameter 'scenario': {exc}") from None
+        self.sim = Simulator(scenario)
+        self.dt_ns = round(scenario.timing.decision_dt_s * 1e9)
+        self.period_s = 1.0 / (self.realtime_rate_hz or 1.0 / scenario.timing.decision_dt_s)
+        self.codec = SceneCodec(scenario.targets.count, scenario.ego.max_speed_mps)
+        self.markers = MarkerBuilder(self.sim)
+        self.fallback = SafeFallbackPolicy(self.sim)
+        self.diag = Diagnostics(self)
+
+        self.pub_clock = self.create_publisher(Clock, topics.CLOCK, qos.CLOCK)
+        self.pub_scene = self.create_publisher(JointState, topics.SCENE, qos.STATE)
+        self.pub_obs = self.create_publisher(Float32MultiArray, topics.OBSERVATION, qos.STATE)
+        self.pub_odom = self.create_publisher(Odometry, topics.EGO_ODOM, qos.STATE)
+        self.pub_markers = self.create_publisher(MarkerArray, topics.MARKERS, qos.MARKERS)
+        self.pub_episode = self.create_publisher(String, topics.EPISODE, qos.EPISODE)
+        self.create_subscription(AccelStamped, topics.COMMAND, self._on_command, qos.STATE)
+        self.create_service(Trigger, topics.SIM_START, self._on_start_request)
+        self.add_on_set_parameters_callback(self._validate_change)
+        self.add_post_set_parameters_callback(self._apply_change)
+
+        self.sim_ns = SIM_TIME_START_NS
+        self.started = False
+        self.done = False
+        self.episode = -1
+        self.state: SimState | None = None
+        self.label: Label | None = None          # the decision awaiting its command
+        self.scene_stamp_ns = 0
+        self.applied_accel = 0.0
+        self.command: int | None = None          # action index for self.label, once arrived
+        self.last_command: int | None = None     # realtime: what holds when one is late
+        self.last_command_wall = -1e18
+        self.last_command_stamp_ns = -1
+        self.deadline = 0.0                      # lockstep: wall deadline of the command
+        self.next_tick = 0.0                     # realtime: wall time of the next step
+        self.late_commands = 0
+        self.fallback_decisions = 0
+        self.skipped_ticks = 0
+        self.tick_lateness_s: list[float] = []
+        self.decisions_total = 0
+        self.episodes_done = 0
+        self.next_marker = 0.0
+        self.next_summary = 0.0
+        self.perception_rng: np.random.Generator | None = None
+        self.get_logger().info(
+            f"{self.mode} mode, seed {self.seed}, episodes {self.episodes or 'unlimited'}, "
+            f"{'autostart' if self.autostart else f'waiting for {topics.SIM_START}'}")
+
+    # ----------------------------------------------------------------------- parameters
+    def _declare_parameters(self) -> None:
+        self.scenario_path: str = declare(self, "scenario", "", describe(
+            "Scenario YAML file; empty = the packaged left turn.", read_only=True))
+        self.mode: str = declare(self, "mode", "lockstep", describe(
+            "lockstep: step as soon as the command arrives; realtime: fixed rate.",
+            read_only=True, choices=MODES), choices=MODES)
+        self.seed: int = declare(self, "seed", 0, describe(
+            "Run seed S: episode k starts from episode_initial_state(sim, S, k).",
+            read_only=True, int_range=(0, 2**31 - 1)))
+        self.episodes: int = declare(self, "episodes", 0, describe(
+            "Episodes to run, then idle (0 = forever).", read_only=True,
+            int_range=(0, 2**31 - 1)))
+        self.p_aggressive: float = declare(self, "p_aggressive", EVALUATION_P_AGGRESSIVE,
+                                           describe(
+            "Probability that each target is aggressive (evaluation: 0.5).", read_only=True,
+            float_range=(0.0, 1.0)))
+        self.command_timeout_s: float = declare(self, "command_timeout_s", 1.0, describe(
+            "Wall seconds to wait for a command before the fallback applies.",
+            float_range=(0.001, 60.0)))
+        self.realtime_rate_hz: float = declare(self, "realtime_rate_hz", 0.0, describe(
+            "Realtime step rate in Hz; 0 = 1 / decision_dt_s of the scenario (sim time then "
+            "runs at wall speed).", read_only=True, float_range=(0.0, 1000.0)))
+        self.marker_period_s: float = declare(self, "marker_period_s", 0.2, describe(
+            "Wall seconds between /sim/markers messages; 0 = no markers.",
+            float_range=(0.0, 3600.0)))
+        self.autostart: bool = declare(self, "autostart", True, describe(
+            "Start the episodes once a planner publishes /planner/command; false = wait for a "
+            f"call of {topics.SIM_START} (std_srvs/Trigger).", read_only=True))
+        self.exit_when_done: bool = declare(self, "exit_when_done", False, describe(
+            "Exit after the last episode instead of idling.", read_only=True))
+        self.diagnostics_period_s: float = declare(self, "diagnostics_period_s", 1.0, describe(
+            "Wall seconds between status summaries on /diagnostics.",
+            float_range=(0.05, 3600.0)))
+
+    def _validate_change(self, params: list[Parameter]) -> SetParametersResult:
+        # Ranges and read-only flags are enforced by rclpy before this callback runs.
+        return SetParametersResult(successful=True)
+
+    def _apply_change(self, params: list[Parameter]) -> None:
+        for p in params:
+            if p.name in ("command_timeout_s", "marker_period_s", "diagnostics_period_s"):
+                setattr(self, p.name, float(p.value))
+
+    # ------------------------------------------------------------------------- episodes
+    def _on_start_request(self, request: Trigger.Request,
+                          response: Trigger.Response) -> Trigger.Response:
+        if self.started:
+            response.success, response.message = False, "episodes are already running"
+        else:
+            self._start()
+            response.success, response.message = True, f"started ({self.mode})"
+        return response
+
+    def _start(self) -> None:
+        self.started = True
+        self.next_tick = time.monotonic() + self.period_s
+        self._begin_episode(0)
+
+    def _begin_episode(self, k: int) -> None:
+        self.episode = k
+        self.state = episode_initial_state(self.sim, self.seed, k, self.p_aggressive)
+        noisy = self.sim.scenario.observation.target_speed_noise_std_mps > 0.0
+        # Perception noise (if configured) draws from a third stream of the episode's seed;
+        # streams 0 and 1 (episode_rngs) are the scenario draw and the planner's samples.
+        self.perception_rng = (np.random.default_rng([self.seed, k, 2]) if noisy else None)
+        self.applied_accel = 0.0
+        self.command = None
+        self.last_command = None
+        self.late_commands = 0
+        self.fallback_decisions = 0
+        self.pub_episode.publish(json_msg({
+            "event": "start", "episode": k, "seed": self.seed,
+            "mu": self.state.behaviour[0].astype(int).tolist(), "mode": self.mode,
+            "sim_time_s": self.sim_ns / 1e9}))
+        self._publish_decision()
+
+    def _publish_decision(self) -> None:
+        assert self.state is not None
+        seen = self.sim.perceive(self.state, self.perception_rng)
+        self.label = Label(self.episode, int(self.state.decision_index[0]))
+        self.scene_stamp_ns = self.sim_ns
+        self.command = None
+        self.pub_clock.publish(clock_msg(self.sim_ns))
+        self.pub_scene.publish(self.codec.message(seen, self.label, self.sim_ns,
+                                                  self.applied_accel))
+        self.pub_obs.publish(observation_msg(self.sim.observation(seen)[0], self.label))
+        self.pub_odom.publish(odom_msg(self.sim.path, float(self.state.ego_s_m[0]),
+                                       float(self.state.ego_v_mps[0]), self.sim_ns))
+        now = time.monotonic()
+        if self.marker_period_s > 0.0 and now >= self.next_marker:
+            self.next_marker = now + self.marker_period_s
+            self.pub_markers.publish(self.markers.message(self.state, self.sim_ns))
+        self.deadline = now + self.command_timeout_s
+
+    def _step(self, action: int) -> None:
+        assert self.state is not None
+        out = self.sim.step(self.state, np.array([action]))
+        self.applied_accel = float(self.sim.accelerations_mps2[action])
+        self.sim_ns += self.dt_ns
+        self.decisions_total += 1
+        if out.terminated[0] or out.truncated[0]:
+            outcome = ("collision" if out.collided[0] else
+                       "success" if out.success[0] else "timeout")
+            self.pub_clock.publish(clock_msg(self.sim_ns))
+            self.pub_episode.publish(json_msg({
+                "event": "end", "episode": self.episode, "seed": self.seed, "outcome": outcome,
+                "steps": int(self.state.decision_index[0]),
+                "score": float(self.state.score[0]), "late_commands": self.late_commands,
+                "fallback_decisions": self.fallback_decisions, "sim_time_s": self.sim_ns / 1e9}))
+            self.get_logger().info(
+                f"episode {self.episode}: {outcome} after {int(self.state.decision_index[0])} "
+                f"decisions, score {float(self.state.score[0]):.2f}")
+            self.episodes_done += 1
+            self.label = None
+            if self.episodes and self.episodes_done >= self.episodes:
+                self.done = True
+                self.state = None
+                return
+            self._begin_episode(self.episode + 1)
+        else:
+            self._publish_decision()
+
+    def _fallback_action(self) -> int:
+        assert self.state is not None
+        seen = self.sim.perceive(self.state, None)
+        return int(self.fallback(self.sim.observation(seen))[0])
+
+    # ------------------------------------------------------------------------- commands
+    def _on_command(self, msg: AccelStamped) -> None:
+        try:
+            label, action = parse_command(msg, self.sim.accelerations_mps2)
+        except MessageError as exc:
+            self.diag.problem("bad_command", str(exc))
+            return
+        stamp = time_ns(msg.header.stamp)
+        if stamp < self.last_command_stamp_ns:
+            self.diag.problem("bad_command", f"command {label}: stamp {stamp} ns is older than "
+                              f"the previous command's {self.last_command_stamp_ns} ns")
+            return
+        if self.label is None or label != self.label:
+            if self.label is not None and label < self.label:
+                self.late_commands += 1
+                self.diag.problem("late_command", f"command {label} arrived after decision "
+                                  f"{label} was taken; now at {self.label}")
+            else:
+                self.diag.problem("unexpected_command", f"command {label} does not match the "
+                                  f"decision awaiting one ({self.label})")
+            return
+        if self.command is not None:
+            self.diag.problem("duplicate_command", f"second command for {label} ignored")
+            return
+        self.last_command_stamp_ns = stamp
+        self.command = action
+        self.last_command = action
+        self.last_command_wall = time.monotonic()
+
+    # ------------------------------------------------------------------------- the loop
+    def wake_timeout_s(self) -> float:
+        now = time.monotonic()
+        wake = min(self.next_summary, now + 0.1)
+        if self.state is not None:
+            if self.mode == "lockstep":
+                if self.command is not None:
+                    return 0.0
+                wake = min(wake, self.deadline)
+            else:
+                wake = min(wake, self.next_tick)
+        return wake - now
+
+    def on_wake(self) -> None:
+        now = time.monotonic()
+        if not self.started and self.autostart and self.count_publishers(topics.COMMAND) > 0:
+            self._start()
+        if self.state is not None:
+            if self.mode == "lockstep":
+                self._lockstep(now)
+            else:
+                self._realtime(now)
+        if now >= self.next_summary:
+            self.next_summary = now + self.diagnostics_period_s
+            self._summary()
+        if self.done and self.exit_when_done:
+            self.get_logger().info("all episodes done; exiting")
+            self.context.try_shutdown()
+
+    def _lockstep(self, now: float) -> None:
+        if self.command is not None:
+            self._step(self.command)
+        elif now >= self.deadline:
+            self.fallback_decisions += 1
+            self.diag.problem("command_timeout", f"no command for {self.label} within "
+                              f"{self.command_timeout_s:g} s: fallback applied")
+            self._step(self._fallback_action())
+
+    def _realtime(self, now: float) -> None:
+        if now < self.next_tick:
+            return
+        self.tick_lateness_s.append(now - self.next_tick)
+        del self.tick_lateness_s[:-1000]
+        self.next_tick += self.period_s
+        if now >= self.next_tick:     # ticks were missed: skip them rather than catch up
+            missed = int((now - self.next_tick) / self.period_s) + 1
+            self.skipped_ticks += missed
+            self.next_tick += missed * self.period_s
+        if self.command is not None:
+            action = self.command
+        elif (self.last_command is not None
+              and now - self.last_command_wall <= self.command_timeout_s):
+            self.late_commands += 1
+            action = self.last_command
+        else:
+            self.fallback_decisions += 1
+            self.diag.problem("command_timeout", f"no command for {self.label} and none in the "
+                              f"last {self.command_timeout_s:g} s: fallback applied")
+            action = self._fallback_action()
+        self._step(action)
+
+    def _summary(self) -> None:
+        lateness = np.array(self.tick_lateness_s[-200:]) * 1e3
+        values: dict[str, object] = {
+            "mode": self.mode, "episode": self.episode, "episodes_done": self.episodes_done,
+            "decision": str(self.label) if self.label else "", "decisions": self.decisions_total,
+            "late_commands": self.late_commands, "fallback_decisions": self.fallback_decisions,
+            "sim_time_s": self.sim_ns / 1e9}
+        if self.mode == "realtime":
+            values["tick_lateness_p99_ms"] = (f"{np.percentile(lateness, 99):.3f}"
+                                              if lateness.size else "")
+            values["skipped_ticks"] = self.skipped_ticks
+        level = WARN if self.fallback_decisions else OK
+        text = ("waiting to start" if not self.started else "done" if self.done
+                else f"running episode {self.episode}")
+        self.diag.summary(level, text, values)

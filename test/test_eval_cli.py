@@ -1,0 +1,137 @@
+"""contingency-eval: the paper's Table 1 from checkpoints, on a tiny number of configurations."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from contingency_ros.checkpoint import load_policy, save_policy
+from contingency_ros.cli.eval import main
+from contingency_ros.episodes import run_policy, sample_initial_configurations
+from contingency_ros.qnetwork import QNetwork
+from contingency_ros.scenario import Scenario
+from contingency_ros.simulator import Simulator
+
+CONTROLLERS = ("pi_star", "pi1", "pi1_rbinit", "hcontrol", "hcontrol_rbinit")
+# Table 1 of the paper: row label, success rate, average score.
+PAPER = {
+    "pi_star": ("π*", "0.496", "-1.200"),
+    "pi1": ("π1 without replay buffer init.", "0.885", "-1.500"),
+    "pi1_rbinit": ("π1 with replay buffer init.", "0.954", "-1.466"),
+    "hcontrol": ("H-control without replay buffer init.", "0.890", "-1.380"),
+    "hcontrol_rbinit": ("H-control with replay buffer init.", "1.000", "-1.238"),
+}
+
+
+@pytest.fixture(scope="module")
+def models(scenario: Scenario, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Random Q-networks saved as the three trained policies."""
+    d = tmp_path_factory.mktemp("models")
+    torch.manual_seed(0)
+    for name, role in (("pi_star", "optimal"), ("pi1", "contingency"),
+                       ("pi1_rbinit", "contingency")):
+        net = QNetwork(scenario.observation.size, len(scenario.ego.accelerations_mps2), (16,))
+        save_policy(d / f"{name}.safetensors", net, name=name, role=role, scenario=scenario,
+                    training={"note": "random weights for tests"}, seed=0)
+    return d
+
+
+def run(argv: Sequence[str]) -> int:
+    try:
+        return main(list(argv))
+    except SystemExit as exc:          # argparse errors
+        return int(exc.code or 0)
+
+
+def base_args(models: Path) -> list[str]:
+    return ["--seeds", "0", "--configs", "3", "--jobs", "1", "--samples", "10",
+            "--models", str(models)]
+
+
+def test_eval_prints_table_and_writes_json(scenario: Scenario, models: Path, tmp_path: Path,
+                                           capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "out" / "table1.json"
+    assert run([*base_args(models), "--json", str(out)]) == 0
+    printed = capsys.readouterr().out
+    result = json.loads(out.read_text())
+    assert set(result) >= {"controllers"}
+    assert list(result["controllers"]) == list(CONTROLLERS)
+    for c, entry in result["controllers"].items():
+        assert {"success_rate", "avg_score", "episodes"} <= set(entry)
+        assert entry["episodes"] == 3
+        assert entry["success_rate"] in (0.0, 1 / 3, 2 / 3, 1.0)
+        if entry["success_rate"] == 0.0:
+            assert entry["avg_score"] is None
+        else:
+            assert -5.0 < entry["avg_score"] < 0.0
+        label, paper_success, paper_score = PAPER[c]
+        score = "n/a" if entry["avg_score"] is None else f"{entry['avg_score']:.3f}"
+        row = f"| {label} | {entry['success_rate']:.3f} | {score} | {paper_success} | " \
+              f"{paper_score} |"
+        assert row in printed.splitlines(), row
+    table = [ln for ln in printed.splitlines() if ln.startswith("|")]
+    assert len(table) == 2 + 5                                   # header, rule, five rows
+    # The single-policy rows are what run_policy gives on the same configurations.
+    sim = Simulator(scenario)
+    initial = sample_initial_configurations(sim, 3, 0)
+    for name in ("pi_star", "pi1", "pi1_rbinit"):
+        res = run_policy(sim, load_policy(models / f"{name}.safetensors", scenario), initial)
+        entry = result["controllers"][name]
+        assert entry["success_rate"] == pytest.approx(np.mean([r.success for r in res]))
+        wins = [r.score for r in res if r.success]
+        if wins:
+            assert entry["avg_score"] == pytest.approx(np.mean(wins))
+
+
+def test_eval_set_override(scenario: Scenario, models: Path, tmp_path: Path,
+                           capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "count10.json"
+    assert run([*base_args(models), "--controllers", "pi_star", "hcontrol",
+                "--set", "targets.count=10", "--json", str(out)]) == 0
+    assert "targets.count=10" in capsys.readouterr().out
+    result = json.loads(out.read_text())
+    assert list(result["controllers"]) == ["pi_star", "hcontrol"]
+    assert result["scenario_sha256"] == scenario.replace(**{"targets.count": 10}).digest()
+    assert all(e["episodes"] == 3 for e in result["controllers"].values())
+
+
+def test_eval_unknown_field_exits_2(models: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert run([*base_args(models), "--set", "nonsense.field=1"]) == 2
+    err = capsys.readouterr().err
+    assert "nonsense.field" in err and "Traceback" not in err
+
+
+def test_eval_bad_set_value_exits_2(models: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert run([*base_args(models), "--set", "targets.count=many"]) == 2
+    assert "targets.count" in capsys.readouterr().err
+    assert run([*base_args(models), "--set", "targets.count"]) == 2      # no '='
+    assert "FIELD=VALUE" in capsys.readouterr().err
+
+
+def test_eval_layout_change_refused(models: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    # Even with an override, policies trained on K = 4 observed targets cannot act on K = 3.
+    assert run([*base_args(models), "--set", "observation.targets_observed=3"]) == 2
+    assert "observation layout" in capsys.readouterr().err
+
+
+def test_eval_missing_models_dir(tmp_path: Path) -> None:
+    missing = tmp_path / "no_models_here"
+    proc = subprocess.run([sys.executable, "-m", "contingency_ros.cli.eval", "--seeds", "0",
+                           "--configs", "1", "--jobs", "1", "--models", str(missing)],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2
+    assert "cannot read checkpoint" in proc.stderr and str(missing) in proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert proc.stdout == ""
+
+
+def test_eval_bad_configs_exits_2(models: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert run([*base_args(models), "--configs", "0"]) == 2
+    assert "--configs" in capsys.readouterr().err
