@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -121,15 +119,13 @@ def test_eval_layout_change_refused(models: Path, capsys: pytest.CaptureFixture[
     assert "observation layout" in capsys.readouterr().err
 
 
-def test_eval_missing_models_dir(tmp_path: Path) -> None:
+def test_eval_missing_models_dir(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     missing = tmp_path / "no_models_here"
-    proc = subprocess.run([sys.executable, "-m", "contingency_ros.cli.eval", "--seeds", "0",
-                           "--configs", "1", "--jobs", "1", "--models", str(missing)],
-                          capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 2
-    assert "cannot read checkpoint" in proc.stderr and str(missing) in proc.stderr
-    assert "Traceback" not in proc.stderr
-    assert proc.stdout == ""
+    assert run(["--seeds", "0", "--configs", "1", "--jobs", "1", "--models", str(missing)]) == 2
+    captured = capsys.readouterr()
+    assert "cannot read checkpoint" in captured.err and str(missing) in captured.err
+    assert "Traceback" not in captured.err
+    assert captured.out == ""
 
 
 def test_eval_bad_configs_exits_2(models: Path, capsys: pytest.CaptureFixture[str]) -> None:

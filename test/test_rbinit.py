@@ -15,15 +15,6 @@ from contingency_ros.training import rbinit
 from contingency_ros.training.algorithm1 import ContingencyTrainer, TrainConfig
 from contingency_ros.training.replay import ReplayBuffer
 
-# Library bug (reported, not fixed here): rbinit.state_from_observation takes every slot with an
-# observed distance >= observation.absent_target_distance_m (100 m) for an empty slot, but real
-# targets are observed beyond 100 m (the initial stream reaches ~175 m), so such a target is
-# dropped and the rebuilt state does not reproduce the observation. Tests marked with FAR_BUG
-# show it; the other tests use only observations whose targets are all nearer than 100 m.
-FAR_BUG = pytest.mark.xfail(strict=True, reason=(
-    "bug: state_from_observation treats a target observed beyond absent_target_distance_m as "
-    "an empty slot (rbinit.py: present = d_obs < absent - 1e-3); once fixed, drop this mark"))
-
 # Action mix: mostly accelerating (egos that cross), some braking; a quarter of the egos stop
 # and wait, so the stream passes and fewer than K targets remain in view.
 ACTION_P = np.array([0.1, 0.1, 0.1, 0.1, 0.2, 0.4])
@@ -61,7 +52,7 @@ def recorded(sim: Simulator) -> tuple[ReplayBuffer, NDArray[np.float64]]:
 
 
 def has_far_target(sim: Simulator, obs: NDArray[np.float32]) -> bool:
-    """A real target observed beyond the empty-slot distance (the FAR_BUG case)."""
+    """A real target observed beyond the empty-slot distance."""
     o = sim.scenario.observation
     return bool(np.any(obs[2::2] * o.target_distance_scale_m > o.absent_target_distance_m + 1e-3))
 
@@ -84,7 +75,7 @@ def test_eligible_indices_are_the_egos_before_the_intersection(
     assert sim.table.zone_exit_s_m > sim.path.conflict_s_m
 
 
-@pytest.mark.parametrize("far", [False, pytest.param(True, marks=FAR_BUG)],
+@pytest.mark.parametrize("far", [False, True],
                          ids=["targets_within_100m", "a_target_beyond_100m"])
 def test_state_from_observation_reproduces_every_eligible_observation(
         sim: Simulator, recorded: tuple[ReplayBuffer, NDArray[np.float64]], far: bool) -> None:
@@ -147,7 +138,7 @@ def hand_observation(sim: Simulator, ego_progress_m: float, ego_v: float,
                                   [],                                        # none left
                                   [(5.0, 9.5), (30.0, 8.0), (55.0, 9.0), (90.0, 10.0)],
                                   pytest.param([(5.0, 9.5), (30.0, 8.0), (70.0, 9.0),
-                                                (120.0, 8.0)], marks=FAR_BUG)])
+                                                (120.0, 8.0)])])
 def test_state_from_hand_made_observation(sim: Simulator, seen: list[tuple[float, float]]) -> None:
     obs = hand_observation(sim, -10.0, 5.5, seen)
     s = rbinit.state_from_observation(sim, obs, 7, -0.7, np.random.default_rng(1))
@@ -182,7 +173,7 @@ def test_sample_initial_state_none_without_eligible_rows(
         assert rbinit.sample_initial_state(sim, only_past, rng) is None
 
 
-@pytest.mark.parametrize("with_far", [False, pytest.param(True, marks=FAR_BUG)],
+@pytest.mark.parametrize("with_far", [False, True],
                          ids=["targets_within_100m", "all_rows"])
 def test_sample_initial_state_draws_eligible_rows_with_their_credited_score(
         sim: Simulator, recorded: tuple[ReplayBuffer, NDArray[np.float64]],
@@ -227,7 +218,7 @@ def rbinit_run(scenario: Scenario) -> dict[str, Any]:
         s = real_sample(sim_, buffer, rng)
         if s is not None:
             n = len(buffer)
-            # Match on the ego's features (the targets' suffer from FAR_BUG), the decision
+            # Match on the ego's features (cheap and unique enough), the decision
             # index and the credited score.
             rows = np.flatnonzero(
                 np.all(np.abs(buffer.obs[:n, :2] - sim_.observation(s)[0, :2]) < 1e-6, axis=1)

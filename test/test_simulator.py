@@ -259,7 +259,8 @@ def test_targets_keep_their_order_and_spacing(sim: Simulator) -> None:
 
 # -------------------------------------------------------------------- (e) determinism
 def test_same_seed_gives_identical_trajectories(sim: Simulator) -> None:
-    actions = np.random.default_rng(1).integers(0, sim.n_actions, (40, 50))
+    actions = np.random.default_rng(1).integers(0, sim.n_actions,
+                                                (sim.scenario.timing.max_decisions, 50))
     a = initial(sim, 21, 50, 0.5)
     b = initial(sim, 21, 50, 0.5)
     assert_states_equal(a, b)
@@ -276,8 +277,10 @@ def test_batched_stepping_equals_stepping_each_alone(sim: Simulator) -> None:
     batch = initial(sim, 23, b, 0.5)
     # A mix of starting points so that collisions, successes and truncations all happen.
     batch.ego_s_m[:] = rng.uniform(0.0, sim.table.zone_enter_s_m, b)
+    batch.ego_s_m[:3] = 0.0
     singles = [batch.take(np.array([i])) for i in range(b)]
     actions = rng.integers(0, sim.n_actions, (sim.scenario.timing.max_decisions, b))
+    actions[:, :3] = BRAKE              # these wait before the zone until the episode limit
     active = np.ones(b, dtype=bool)
     single_active = [True] * b
     outcomes = set()

@@ -156,8 +156,6 @@ UNCHECKED = [
 ]
 
 
-@pytest.mark.xfail(strict=True, reason="bug: TrainConfig does not validate this field (or "
-                                       "names another one); once fixed, drop this mark")
 @pytest.mark.parametrize(("name", "value"), UNCHECKED)
 def test_train_config_refuses_unchecked_values(name: str, value: Any) -> None:
     with pytest.raises(ValueError, match=rf"\b{name} = "):
@@ -222,7 +220,7 @@ def test_train_cli_tiny_run(tmp_path: Path, capsys: pytest.CaptureFixture[str]) 
     rc = train_cli.main(["--out", str(out), "--seed", "3", "--total-steps", "240",
                          "--contingency-steps", "80", "--buffer-capacity", "200",
                          "--learning-starts", "64", "--batch-size", "32",
-                         "--envs-per-policy", "4", "--hidden-sizes", "8", "8"])
+                         "--envs-per-policy", "4", "--hidden-sizes", "8", "8", "--jobs", "1"])
     assert rc == 0
     for name in NAMES:
         assert (out / f"{name}.safetensors").is_file() and (out / f"{name}.json").is_file()

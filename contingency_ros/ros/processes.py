@@ -18,7 +18,7 @@ from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .runtime_env import prepare_environment
+from .runtime_env import limit_threads, prepare_environment
 
 NODE_MODULES = {
     "sim_node": "sim_node.main",
@@ -34,6 +34,7 @@ def node_environment(domain_id: int | None = None, log_dir: Path | None = None,
     by default, the given domain, ROS logs under ``log_dir/ros``."""
     env = dict(os.environ if base is None else base)
     prepare_environment(env)
+    limit_threads(env)
     if domain_id is not None:
         env["ROS_DOMAIN_ID"] = str(domain_id)
     if log_dir is not None:
@@ -101,13 +102,15 @@ def node_process(executable: str, node_name: str, log_dir: Path,
                  params: Mapping[str, object] | None = None,
                  extra_args: Sequence[str] = ()) -> NodeProcess:
     """A node process (not started): ``python -m <module> --ros-args -r __node:=<name>
-    --params-file F... -p k:=v...``; later arguments win, as in ROS."""
+    --params-file F... -p <name>:k:=v...``: the ``-p`` values win over the files."""
     argv = [sys.executable, "-m", NODE_MODULES[executable], *extra_args, "--ros-args",
             "-r", f"__node:={node_name}"]
     for f in params_files:
         argv += ["--params-file", str(f)]
     for k, v in (params or {}).items():
-        argv += ["-p", f"{k}:={ros_value(v)}"]
+        # Node-qualified: a plain -p is a "/**" value, which loses to the file's node section
+        # whatever the order on the command line.
+        argv += ["-p", f"{node_name}:{k}:={ros_value(v)}"]
     return NodeProcess(node_name, argv, log_dir / f"{node_name}.log")
 
 

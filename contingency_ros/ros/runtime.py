@@ -9,9 +9,11 @@ deadline, graph polling) that must not follow sim time.
 
 from __future__ import annotations
 
+import signal
 import sys
 import traceback
 from collections.abc import Callable, Sequence
+from types import FrameType
 from typing import Any, Protocol
 
 import rclpy
@@ -24,6 +26,7 @@ from rclpy.exceptions import (
 from rclpy.executors import ExternalShutdownException
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
 
 from .runtime_env import prepare_environment
 
@@ -56,8 +59,11 @@ def declare(node: Node, name: str, default: Any, descriptor: ParameterDescriptor
     the wrong type, raises ParameterError naming the parameter."""
     try:
         value = node.declare_parameter(name, default, descriptor).value
-    except (InvalidParameterValueException, InvalidParameterTypeException,
-            ParameterException) as exc:
+    except InvalidParameterTypeException as exc:
+        hint = (" (write a floating-point value with a decimal point, e.g. 10.0)"
+                if isinstance(default, float) else "")
+        raise ParameterError(f"parameter '{name}': {exc}{hint}") from None
+    except (InvalidParameterValueException, ParameterException) as exc:
         raise ParameterError(f"parameter '{name}': {exc}") from None
     if choices is not None and value not in choices:
         raise ParameterError(f"parameter '{name}' = {value!r}: must be one of "
@@ -73,11 +79,28 @@ class LoopNode(Protocol):
     def on_wake(self) -> None: ...
 
 
+class _Stop:
+    """SIGINT/SIGTERM set a flag that the loop checks between callbacks: no callback then runs
+    against a context already shut down (which rclpy's own handler allows)."""
+
+    requested = False
+
+    @classmethod
+    def handler(cls, signum: int, frame: FrameType | None) -> None:
+        cls.requested = True
+
+
+MAX_WAKE_S = 0.1    # how late a stop request can be noticed
+
+
 def spin(args: Sequence[str] | None, make_node: Callable[[], Node], prog: str) -> int:
     """The Jazzy ``main`` shape around a LoopNode: init, build (a refused parameter exits 2
-    with the reason), spin until shutdown or Ctrl-C, destroy, try_shutdown."""
+    with the reason), spin until SIGINT/SIGTERM or an external shutdown, destroy, shut down."""
     prepare_environment()
-    rclpy.init(args=list(args) if args is not None else None)
+    rclpy.init(args=list(args) if args is not None else None,
+               signal_handler_options=SignalHandlerOptions.NO)
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, _Stop.handler)
     node: Node | None = None
     executor = None
     code = 0
@@ -87,14 +110,15 @@ def spin(args: Sequence[str] | None, make_node: Callable[[], Node], prog: str) -
         executor.add_node(node)
         loop: Any = node
         failures = 0
-        while rclpy.ok():
+        while rclpy.ok() and not _Stop.requested:
             try:
-                executor.spin_once(timeout_sec=max(0.0, loop.wake_timeout_s()))
-                loop.on_wake()
-            except (KeyboardInterrupt, ExternalShutdownException):
-                raise
+                executor.spin_once(timeout_sec=min(MAX_WAKE_S, max(0.0, loop.wake_timeout_s())))
+                if not _Stop.requested:
+                    loop.on_wake()
+            except ExternalShutdownException:
+                break
             except Exception:
-                if not rclpy.ok():      # a callback racing the shutdown: nothing to report
+                if not rclpy.ok():      # a callback racing an external shutdown
                     break
                 # A bug must not take the node down with it: log it and keep serving.
                 failures += 1

@@ -78,7 +78,12 @@ class TrainConfig:
         "none for pi* alone"))
 
     def __post_init__(self) -> None:
+        if not isinstance(self.contingency, tuple) or not all(
+                isinstance(c, str) for c in self.contingency):
+            raise ValueError(f"training option contingency = {self.contingency!r} must be a "
+                             f"tuple of names from {CONTINGENCY_LEARNERS}")
         checks = [
+            ("seed", self.seed >= 0),
             ("total_steps", self.total_steps >= 1), ("envs_per_policy", self.envs_per_policy >= 1),
             ("contingency_steps", self.contingency_steps >= 1),
             ("updates_per_step", self.updates_per_step > 0),
@@ -86,8 +91,12 @@ class TrainConfig:
             ("buffer_capacity", self.buffer_capacity >= self.learning_starts),
             ("batch_size", self.batch_size >= 1), ("learning_rate", self.learning_rate > 0),
             ("gamma", 0 < self.gamma <= 1), ("target_update_every", self.target_update_every >= 1),
-            ("epsilon_end", 0 <= self.epsilon_end <= self.epsilon_start <= 1),
-            ("epsilon_fraction", 0 < self.epsilon_fraction <= 1), ("delta", self.delta > 0),
+            ("max_grad_norm", self.max_grad_norm > 0),
+            ("epsilon_start", 0 <= self.epsilon_start <= 1),
+            ("epsilon_end", 0 <= self.epsilon_end <= self.epsilon_start),
+            ("epsilon_fraction", 0 < self.epsilon_fraction <= 1),
+            ("alpha", self.alpha >= 0), ("delta", self.delta > 0),
+            ("penalty_bins", self.penalty_bins >= 1),
             ("beta", 0 <= self.beta <= 1), ("reference_samples", self.reference_samples >= 1),
             ("hidden_sizes", len(self.hidden_sizes) >= 1 and min(self.hidden_sizes) >= 1),
             ("contingency", set(self.contingency) <= set(CONTINGENCY_LEARNERS)

@@ -41,7 +41,8 @@ def state_from_observation(sim: Simulator, obs: NDArray[np.float32], decision_in
     ego_v = obs[1] * o.speed_scale_mps
     d_obs = obs[2::2] * o.target_distance_scale_m
     v_obs = obs[3::2] * o.speed_scale_mps
-    present = d_obs < o.absent_target_distance_m - 1e-3
+    # An empty slot holds exactly the padding distance; real targets may be farther than it.
+    present = np.abs(d_obs - o.absent_target_distance_m) > 1e-3
     d_seen, v_seen = d_obs[present], v_obs[present]
     k = int(d_seen.size)
     behind = n - k if k == o.targets_observed else 0

@@ -1,0 +1,384 @@
+"""contingency-stack: run the whole ROS 2 stack as separate processes and drive N episodes.
+
+Starts sim_node, one policy_node per policy section of the parameter file (by default pi_star
+from models/pi_star as the optimal policy and pi1 from models/pi1_rbinit as the contingency
+policy), planner_node and, with --bags and an installed recorder_node, the recorder; waits until
+the graph is up (every node subscribed, every policy mirrored by the planner), starts the
+episodes, prints one line per episode and a summary, and stops every node (SIGINT, then SIGKILL
+after a deadline) when done or on Ctrl-C. Exits 1 if a node died, 130 on Ctrl-C.
+
+Parameters come from one ROS params file (config/stack.yaml: a ``/**`` section for all nodes and
+one section per node name), the same file launch/contingency.launch.py uses; command-line options
+override it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import json
+import math
+import os
+import shutil
+import signal
+import sys
+import tempfile
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from types import FrameType
+from typing import TYPE_CHECKING, Any
+
+import yaml
+
+if TYPE_CHECKING:
+    from ..ros.monitor import EpisodeRecord, StackMonitor
+    from ..ros.processes import NodeProcess
+
+DEFAULT_CONFIG = "config/stack.yaml"
+
+
+class StackError(RuntimeError):
+    """The stack could not run as asked; the text says why."""
+
+
+@dataclass(frozen=True)
+class NodeSpec:
+    executable: str          # sim_node | policy_node | planner_node | recorder_node
+    name: str                # ROS node name (its params-file section)
+    params: dict[str, Any]   # the section's ros__parameters
+
+
+def read_config(path: Path) -> dict[str, dict[str, Any]]:
+    """Node name -> ros__parameters of a ROS params file."""
+    try:
+        data = yaml.safe_load(path.read_text())
+    except (OSError, yaml.YAMLError) as exc:
+        raise StackError(f"cannot read parameter file {path}: {exc}") from None
+    if not isinstance(data, dict):
+        raise StackError(f"{path}: expected node sections (e.g. '/**:', 'sim_node:')")
+    out: dict[str, dict[str, Any]] = {}
+    for key, section in data.items():
+        params = (section or {}).get("ros__parameters", {}) if isinstance(section, dict) else None
+        if not isinstance(params, dict):
+            raise StackError(f"{path}: section {key!r} has no 'ros__parameters' mapping")
+        out[str(key).lstrip("/") if key != "/**" else "/**"] = params
+    return out
+
+
+def stack_nodes(config: dict[str, dict[str, Any]], record: bool) -> list[NodeSpec]:
+    """The processes to start: sim, every section with a ``checkpoint`` (a policy node), the
+    planner, and the recorder when recording."""
+    specs = [NodeSpec("sim_node", "sim_node", config.get("sim_node", {}))]
+    for name, params in config.items():
+        if name != "/**" and "checkpoint" in params:
+            if not params.get("policy_name"):
+                raise StackError(f"policy section {name!r} needs a policy_name parameter")
+            specs.append(NodeSpec("policy_node", name, params))
+    if len(specs) == 1:
+        raise StackError("the parameter file has no policy section (one with 'checkpoint')")
+    specs.append(NodeSpec("planner_node", "planner_node", config.get("planner_node", {})))
+    if record:
+        specs.append(NodeSpec("recorder_node", "recorder_node", config.get("recorder_node", {})))
+    return specs
+
+
+def recorder_available() -> bool:
+    return importlib.util.find_spec("recorder_node.main") is not None or bool(
+        shutil.which("recorder_node"))
+
+
+def parse_set(items: Sequence[str]) -> dict[str, dict[str, Any]]:
+    out: dict[str, dict[str, Any]] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        node, dot, param = key.strip().partition(".")
+        if not sep or not dot or not node or not param:
+            raise StackError(f"--set expects NODE.PARAM=VALUE, got {item!r}")
+        out.setdefault(node, {})[param] = yaml.safe_load(value)
+    return out
+
+
+def _format_episode(rec: EpisodeRecord) -> str:
+    e = rec.end or {}
+    return (f"episode {rec.episode:4d}  seed {rec.seed}  {e.get('outcome', '?'):9s} "
+            f"{e.get('steps', 0):3d} steps  score {float(e.get('score', math.nan)):6.2f}  "
+            f"switches {rec.policy_switches}  late {e.get('late_commands', 0)}  "
+            f"fallback {e.get('fallback_decisions', 0)}  "
+            f"({', '.join(f'{k} {n}' for k, n in sorted(rec.sources.items()))})")
+
+
+def summarise(records: Sequence[EpisodeRecord], wall_s: float) -> dict[str, Any]:
+    ended = [r for r in records if r.end is not None]
+    outcomes = [str(r.end["outcome"]) for r in ended if r.end is not None]
+    wins = [float(r.end["score"]) for r in ended if r.end is not None
+            and r.end["outcome"] == "success"]
+    decisions = sum(int(r.end["steps"]) for r in ended if r.end is not None)
+    return {
+        "episodes": len(ended),
+        "success_rate": len(wins) / len(ended) if ended else None,
+        "avg_score_successes": sum(wins) / len(wins) if wins else None,
+        "collisions": outcomes.count("collision"), "timeouts": outcomes.count("timeout"),
+        "policy_switches": sum(r.policy_switches for r in ended),
+        "late_commands": sum(int((r.end or {}).get("late_commands", 0)) for r in ended),
+        "fallback_decisions": sum(int((r.end or {}).get("fallback_decisions", 0))
+                                  for r in ended),
+        "decisions": decisions, "wall_s": round(wall_s, 3),
+        "decisions_per_s": round(decisions / wall_s, 1) if wall_s > 0 else None,
+    }
+
+
+def _print_summary(s: dict[str, Any]) -> None:
+    def fmt(v: Any, spec: str) -> str:
+        return "n/a" if v is None else format(v, spec)
+
+    print(f"\n{s['episodes']} episodes: success rate {fmt(s['success_rate'], '.3f')}, "
+          f"average score over successes {fmt(s['avg_score_successes'], '.3f')}, "
+          f"collisions {s['collisions']}, timeouts {s['timeouts']}")
+    print(f"policy switches {s['policy_switches']}, late commands {s['late_commands']}, "
+          f"fallback decisions {s['fallback_decisions']}; {s['decisions']} decisions in "
+          f"{s['wall_s']:.1f} s ({fmt(s['decisions_per_s'], '.1f')}/s)")
+
+
+class Stack:
+    """The processes of one stack run and the monitor watching them."""
+
+    def __init__(self, args: argparse.Namespace, config_path: Path) -> None:
+        from ..ros import processes
+
+        self.args = args
+        self.config_path = config_path
+        config = read_config(config_path)
+        self.record = bool(args.bags) and args.record is not False
+        if self.record and not recorder_available():
+            if args.record:
+                raise StackError("--record: no recorder_node is installed")
+            print("contingency-stack: no recorder_node installed; not recording",
+                  file=sys.stderr)
+            self.record = False
+        self.specs = stack_nodes(config, self.record)
+        overrides = parse_set(args.set)
+        sim_over: dict[str, Any] = {"seed": args.seed, "episodes": args.episodes,
+                                    "autostart": False}
+        if args.mode:
+            sim_over["mode"] = args.mode
+        self.policy_names: list[str] = []
+        self.procs: list[NodeProcess] = []
+        log_dir = Path(args.log_dir)
+        for spec in self.specs:
+            params: dict[str, Any] = dict(overrides.get(spec.name, {}))
+            if spec.executable == "sim_node":
+                params = {**sim_over, **params}
+            elif spec.executable == "policy_node":
+                self.policy_names.append(str(params.get("policy_name",
+                                                        spec.params["policy_name"])))
+                if args.models is not None and "checkpoint" not in params:
+                    params["checkpoint"] = str(Path(args.models) / Path(
+                        str(spec.params["checkpoint"])).name)
+            elif spec.executable == "recorder_node":
+                params.setdefault("output_dir", str(Path(args.bags).resolve()))
+            self.procs.append(processes.node_process(spec.executable, spec.name, log_dir,
+                                                     [config_path], params))
+        self.env = processes.node_environment(args.domain_id, log_dir)
+        self.monitor: StackMonitor | None = None
+        self.context: Any = None
+
+    # -------------------------------------------------------------------------- running
+    def check_nodes(self) -> None:
+        for p in self.procs:
+            code = p.poll()
+            if code is not None and not p.stopping:
+                raise StackError(f"node {p.name} exited unexpectedly with code {code}; "
+                                 f"last lines of {p.log_path}:\n{p.log_tail()}")
+
+    def start(self, trigger: bool = True) -> None:
+        """Start the nodes, wait until the graph is up, then (``trigger``) start the episodes."""
+        import rclpy
+        from rclpy.signals import SignalHandlerOptions
+
+        from ..ros import topics
+        from ..ros.monitor import StackMonitor
+
+        os.environ.update({k: v for k, v in self.env.items()
+                           if k.startswith("ROS_") or k == "AMENT_PREFIX_PATH"})
+        for p in self.procs:
+            p.start(self.env)
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, domain_id=self.args.domain_id,
+                   signal_handler_options=SignalHandlerOptions.NO)
+        self.monitor = m = StackMonitor(self.context)
+        n_pol = len(self.policy_names)
+
+        def graph_up() -> bool:
+            usable = set(m.usable_policies())
+            return (set(self.policy_names) <= usable
+                    and m.count_subscribers(topics.COMMAND) >= 1
+                    and m.count_publishers(topics.COMMAND) >= 1
+                    and m.count_subscribers(topics.SCENE) >= 1 + int(self.record)
+                    and m.count_subscribers(topics.OBSERVATION) >= n_pol + 1
+                    and m.start_client.service_is_ready())
+
+        if not m.spin_until(graph_up, self.args.startup_timeout, self.check_nodes):
+            raise StackError(
+                f"the graph was not up within {self.args.startup_timeout:g} s: planner's usable "
+                f"policies {m.usable_policies()} (expected {self.policy_names}), "
+                f"/planner/command subscribers {m.count_subscribers(topics.COMMAND)}, "
+                f"/sim/observation subscribers {m.count_subscribers(topics.OBSERVATION)}; logs "
+                f"in {self.args.log_dir}")
+        if trigger:
+            self.trigger()
+
+    def trigger(self) -> None:
+        assert self.monitor is not None
+        ok, text = self.monitor.call_start()
+        if not ok:
+            raise StackError(f"the sim did not start: {text}")
+
+    def run(self) -> list[EpisodeRecord]:
+        m = self.monitor
+        assert m is not None
+        n = self.args.episodes
+        printed: set[int] = set()
+        end_wall = time.monotonic() + self.args.timeout if self.args.timeout else math.inf
+        last_end = time.monotonic()
+
+        def finished() -> bool:
+            nonlocal last_end
+            for k in sorted(m.episodes):
+                rec = m.episodes[k]
+                if k in printed or rec.end is None:
+                    continue
+                # Wait (briefly) for the planner's last decision messages of the episode.
+                if not rec.complete and time.monotonic() - last_end < 1.0:
+                    break
+                printed.add(k)
+                last_end = time.monotonic()
+                if not self.args.quiet:
+                    print(_format_episode(rec), flush=True)
+            return bool(n) and len(printed) >= n
+
+        def check() -> None:
+            self.check_nodes()
+            if time.monotonic() > end_wall:
+                raise StackError(f"--timeout {self.args.timeout:g} s passed with "
+                                 f"{len(printed)} of {n} episodes done")
+
+        while not m.spin_until(finished, 1.0, check):
+            pass
+        return [m.episodes[k] for k in sorted(printed)]
+
+    def stop(self) -> dict[str, int]:
+        import rclpy
+
+        from ..ros.processes import stop_processes
+
+        codes = stop_processes(self.procs, self.args.stop_timeout)
+        if self.monitor is not None:
+            self.monitor.close()
+        if self.context is not None:
+            rclpy.try_shutdown(context=self.context)
+        return codes
+
+
+def _raise_interrupt(signum: int, frame: FrameType | None) -> None:
+    raise KeyboardInterrupt
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="contingency-stack", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--config", default=DEFAULT_CONFIG,
+                    help=f"ROS params file of every node (default {DEFAULT_CONFIG}, looked up "
+                         "in the working directory, the source tree, then share/contingency_ros)")
+    ap.add_argument("--episodes", type=int, default=10,
+                    help="episodes to run (default 10; 0 = until Ctrl-C)")
+    ap.add_argument("--seed", type=int, default=0, help="run seed S (default 0)")
+    ap.add_argument("--mode", choices=("lockstep", "realtime"), default=None,
+                    help="sim mode (default: the parameter file's, lockstep)")
+    ap.add_argument("--models", default=None,
+                    help="directory holding the policies' checkpoints (overrides the directory "
+                         "of each policy's checkpoint parameter)")
+    ap.add_argument("--bags", default=None, help="record every episode under this directory")
+    ap.add_argument("--record", action=argparse.BooleanOptionalAction, default=None,
+                    help="with --bags: require (--record) or skip (--no-record) the recorder "
+                         "(default: record if recorder_node is installed)")
+    ap.add_argument("--domain-id", type=int, default=int(os.environ.get("ROS_DOMAIN_ID", 0)),
+                    help="ROS_DOMAIN_ID of the stack (default: $ROS_DOMAIN_ID or 0)")
+    ap.add_argument("--log-dir", default=None,
+                    help="node output and ROS logs (default: a new temporary directory)")
+    ap.add_argument("--set", action="append", default=[], metavar="NODE.PARAM=VALUE",
+                    help="override one node parameter, e.g. sim_node.realtime_rate_hz=10")
+    ap.add_argument("--json", default=None, help="write per-episode results and the summary here")
+    ap.add_argument("--startup-timeout", type=float, default=120.0,
+                    help="seconds for the graph to come up (default 120)")
+    ap.add_argument("--timeout", type=float, default=0.0,
+                    help="give up after this many seconds of episodes (default: never)")
+    ap.add_argument("--stop-timeout", type=float, default=10.0,
+                    help="seconds between SIGINT and SIGKILL when stopping (default 10)")
+    ap.add_argument("--quiet", action="store_true", help="no per-episode lines")
+    return ap
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = build_parser()
+    args = ap.parse_args(argv)
+    if args.episodes < 0:
+        ap.error(f"--episodes must be >= 0, got {args.episodes}")
+    if not 0 <= args.domain_id <= 232:
+        ap.error(f"--domain-id must be in 0..232, got {args.domain_id}")
+    from ..ros import paths
+
+    config_path = paths.resolve(args.config)
+    if config_path is None:
+        print(f"contingency-stack: parameter file {args.config!r} not found", file=sys.stderr)
+        return 2
+    if args.log_dir is None:
+        args.log_dir = tempfile.mkdtemp(prefix="contingency-stack-")
+    try:
+        stack = Stack(args, config_path)
+    except StackError as exc:
+        print(f"contingency-stack: {exc}", file=sys.stderr)
+        return 2
+    previous = signal.signal(signal.SIGTERM, _raise_interrupt)
+    t0 = time.monotonic()
+    records: list[EpisodeRecord] = []
+    code = 0
+    try:
+        print(f"contingency-stack: {len(stack.procs)} nodes "
+              f"({', '.join(p.name for p in stack.procs)}), domain {args.domain_id}, "
+              f"logs in {args.log_dir}", flush=True)
+        stack.start()
+        t0 = time.monotonic()
+        print(f"graph up; policies {', '.join(stack.policy_names)}; running "
+              f"{args.episodes or 'unlimited'} episodes, seed {args.seed}", flush=True)
+        records = stack.run()
+    except StackError as exc:
+        print(f"contingency-stack: {exc}", file=sys.stderr)
+        code = 1
+    except KeyboardInterrupt:
+        print("\ncontingency-stack: interrupted; stopping the nodes", file=sys.stderr)
+        code = 130
+    finally:
+        wall = time.monotonic() - t0
+        if stack.monitor is not None and not records:
+            records = [r for r in stack.monitor.episodes.values() if r.end is not None]
+        codes = stack.stop()
+        signal.signal(signal.SIGTERM, previous)
+    killed = [name for name, c in codes.items() if c not in (0, -signal.SIGINT)]
+    if killed:
+        print(f"contingency-stack: nodes that did not stop cleanly: "
+              f"{', '.join(f'{n} ({codes[n]})' for n in killed)}", file=sys.stderr)
+    summary = summarise(records, wall)
+    _print_summary(summary)
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps({
+            "summary": summary, "episodes": [r.as_dict() for r in records],
+            "exit_codes": codes, "args": {k: v for k, v in vars(args).items()}}, indent=2)
+            + "\n")
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())
