@@ -17,6 +17,7 @@ STEP_PARAMS = (
     "coop_trigger", "coop_ego_min_speed", "coop_range", "coop_commit", "coop_speed",
     "coop_decel", "idm_a",
     "idm_b_sqrt2", "idm_b_max", "idm_T", "idm_s0", "idm_delta",
+    "goal_s", "max_decisions", "reward_collision", "reward_step",
 )
 
 
@@ -38,6 +39,10 @@ def step_kernel(
     ego_accel: np.ndarray,                           # [B] m/s^2 of the chosen action
     active: np.ndarray,                              # [B] bool: environments to advance
     collided_out: np.ndarray,                        # [B] bool out
+    success_out: np.ndarray,                         # [B] bool out
+    truncated_out: np.ndarray,                       # [B] bool out
+    reward_out: np.ndarray,                          # [B] float out (0 where inactive)
+    decision_index: np.ndarray, score: np.ndarray,   # [B] in/out
     table_lo: np.ndarray, table_hi: np.ndarray,      # conflict table cells
     params: np.ndarray,                              # see ``pack_step_params``
 ) -> None:
@@ -47,6 +52,8 @@ def step_kernel(
         params[0], params[1], params[2], params[3], params[4], params[5], params[6], params[7],
         params[8], params[9], params[10], params[11], params[12], params[13], params[14],
         params[15], params[16], params[17], params[18])
+    goal_s, max_decisions, reward_collision, reward_step = (
+        params[19], params[20], params[21], params[22])
     substeps = int(substeps_f)
     n_env, n_tgt = tgt_d.shape
     n_cells = table_lo.shape[0]
@@ -54,6 +61,9 @@ def step_kernel(
     delta_is_4 = idm_delta == 4.0
     for b in range(n_env):
         collided_out[b] = False
+        success_out[b] = False
+        truncated_out[b] = False
+        reward_out[b] = 0.0
         if not active[b]:
             continue
         for _ in range(substeps):
@@ -121,6 +131,18 @@ def step_kernel(
             if hit:
                 collided_out[b] = True
                 break
+        # Episode bookkeeping: reward -5 on collision (terminal), -0.1 otherwise; success once
+        # the ego reaches the goal; truncation at the episode limit if neither happened.
+        decision_index[b] += 1
+        if collided_out[b]:
+            reward_out[b] = reward_collision
+        else:
+            reward_out[b] = reward_step
+            if ego_s[b] >= goal_s:
+                success_out[b] = True
+            elif decision_index[b] >= max_decisions:
+                truncated_out[b] = True
+        score[b] += reward_out[b]
 
 
 @numba.njit(cache=True, nogil=True)

@@ -129,7 +129,9 @@ class Simulator:
             idm_b_sqrt2=2.0 * np.sqrt(idm.max_acceleration_mps2
                                       * idm.comfortable_deceleration_mps2),
             idm_b_max=idm.max_deceleration_mps2, idm_T=idm.time_headway_s,
-            idm_s0=idm.minimum_gap_m, idm_delta=idm.acceleration_exponent)
+            idm_s0=idm.minimum_gap_m, idm_delta=idm.acceleration_exponent,
+            goal_s=self.path.goal_s_m, max_decisions=scenario.timing.max_decisions,
+            reward_collision=scenario.reward.collision, reward_step=scenario.reward.step)
 
     # ----------------------------------------------------------------------------- episodes
     def sample_initial_state(self, rng: np.random.Generator, batch_size: int = 1,
@@ -184,27 +186,31 @@ class Simulator:
         step. ``active`` [B] (default all) selects the environments to advance; the others are
         left untouched and report a zero reward and no event.
         """
-        sc = self.scenario
         b = state.batch_size
-        act = np.ones(b, dtype=bool) if active is None else np.asarray(active, dtype=bool)
+        if active is None:
+            act = np.ones(b, dtype=bool)
+        else:
+            act = np.asarray(active)
+            if act.shape != (b,) or act.dtype != np.bool_:
+                raise ValueError(f"active must be a bool array of shape ({b},), got "
+                                 f"{act.dtype} {act.shape}")
         action = np.asarray(action)
-        if action.shape != (b,):
-            raise ValueError(f"action must have shape ({b},), got {action.shape}")
-        if action.size and (action.min() < 0 or action.max() >= self.n_actions):
+        if action.shape != (b,) or not np.issubdtype(action.dtype, np.integer):
+            raise ValueError(f"action must be integer indices of shape ({b},), got "
+                             f"{action.dtype} {action.shape}")
+        if b and (action.min() < 0 or action.max() >= self.n_actions):
             raise ValueError(f"action indices must be in [0, {self.n_actions}), got "
                              f"{action.min()}..{action.max()}")
-        collided = np.zeros(b, dtype=bool)
+        collided = np.empty(b, dtype=bool)
+        success = np.empty(b, dtype=bool)
+        truncated = np.empty(b, dtype=bool)
+        reward = np.empty(b)
         step_kernel(
             state.ego_s_m, state.ego_v_mps, state.target_d_m, state.target_v_mps,
             state.target_desired_v_mps, state.behaviour, self.accelerations_mps2[action],
-            act, collided, self.table.d_lo_m, self.table.d_hi_m, self._step_params)
-        state.decision_index += act
-        success = act & (~collided) & (state.ego_s_m >= self.path.goal_s_m)
-        terminated = collided | success
-        truncated = act & (~terminated) & (state.decision_index >= sc.timing.max_decisions)
-        reward = np.where(collided, sc.reward.collision, sc.reward.step) * act
-        state.score += reward
-        return StepOutcome(reward, collided, success, terminated, truncated)
+            act, collided, success, truncated, reward, state.decision_index, state.score,
+            self.table.d_lo_m, self.table.d_hi_m, self._step_params)
+        return StepOutcome(reward, collided, success, collided | success, truncated)
 
     # ------------------------------------------------------------------------- observations
     def perceive(self, state: SimState, rng: np.random.Generator | None = None) -> SimState:

@@ -63,4 +63,4 @@ belief:
 
 planner:
   samples: 200                           # M
-  horizon_decisions: 30                  # rollouts end at episode end or after this many decisions
+  horizon_decisions: 20                  # rollouts end at episode end or after 10 s

@@ -55,7 +55,10 @@ class TrainConfig:
         "replay buffer size per policy; pi1 starts when pi*'s is full"))
     batch_size: int = field(default=64, metadata=_h("minibatch size"))
     learning_rate: float = field(default=1e-3, metadata=_h("Adam learning rate"))
-    gamma: float = field(default=0.95, metadata=_h("discount factor"))
+    gamma: float = field(default=0.95, metadata=_h("discount factor of pi*"))
+    contingency_gamma: float = field(default=0.99, metadata=_h(
+        "discount factor of the contingency policies: R_pen arrives only at an episode's end, "
+        "so a short horizon lets them escape it by never finishing (see docs/results.md)"))
     target_update_every: int = field(default=250, metadata=_h(
         "gradient updates between target-network copies"))
     max_grad_norm: float = field(default=10.0, metadata=_h("gradient norm clip"))
@@ -90,7 +93,8 @@ class TrainConfig:
             ("learning_starts", self.learning_starts >= self.batch_size),
             ("buffer_capacity", self.buffer_capacity >= self.learning_starts),
             ("batch_size", self.batch_size >= 1), ("learning_rate", self.learning_rate > 0),
-            ("gamma", 0 < self.gamma <= 1), ("target_update_every", self.target_update_every >= 1),
+            ("gamma", 0 < self.gamma <= 1), ("contingency_gamma", 0 < self.contingency_gamma <= 1),
+            ("target_update_every", self.target_update_every >= 1),
             ("max_grad_norm", self.max_grad_norm > 0),
             ("epsilon_start", 0 <= self.epsilon_start <= 1),
             ("epsilon_end", 0 <= self.epsilon_end <= self.epsilon_start),
@@ -107,8 +111,9 @@ class TrainConfig:
                 raise ValueError(f"training option {name} = {getattr(self, name)!r} is invalid "
                                  "(see --help for the allowed range)")
 
-    def dqn(self) -> DQNConfig:
-        return DQNConfig(self.hidden_sizes, self.learning_rate, self.gamma, self.batch_size,
+    def dqn(self, contingency: bool = False) -> DQNConfig:
+        gamma = self.contingency_gamma if contingency else self.gamma
+        return DQNConfig(self.hidden_sizes, self.learning_rate, gamma, self.batch_size,
                          self.buffer_capacity, self.target_update_every, self.max_grad_norm)
 
 
@@ -189,7 +194,8 @@ class ContingencyTrainer:
         self.actors = []
         for spec in specs:
             ss = children[spec.seed_index]
-            learner = DQNLearner(self.sim.observation_size, self.sim.n_actions, config.dqn(),
+            learner = DQNLearner(self.sim.observation_size, self.sim.n_actions,
+                                 config.dqn(contingency=spec.penalised),
                                  int(ss.generate_state(1)[0]))
             self.actors.append(_Actor(spec, learner, self.sim, config.envs_per_policy,
                                       np.random.default_rng(ss), self.penalty))
