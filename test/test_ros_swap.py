@@ -55,10 +55,15 @@ class Stack:
         return time.monotonic() - t0
 
     def decisions(self, count: int, since: float, timeout_s: float = 30.0) -> list[dict]:
-        ok = self.probe.wait(lambda: len(self.probe.decisions_since(since)) >= count,
-                             timeout_s, self.check)
+        """``count`` decisions planned after ``since``. The first one received after it is
+        skipped: it may have been planned before a change the test just saw on
+        /planner/policies (two topics, no order between them)."""
+        def after() -> list[dict]:
+            return self.probe.decisions_since(since)[1:]
+
+        ok = self.probe.wait(lambda: len(after()) >= count, timeout_s, self.check)
         assert ok, f"fewer than {count} decisions within {timeout_s} s:\n{self.nodes.logs()}"
-        return self.probe.decisions_since(since)
+        return after()
 
     def digest(self, name: str) -> str | None:
         for p in (self.probe.monitor.policies or {}).get("policies", []):
@@ -148,10 +153,15 @@ def test_checkpoint_parameter_reloads_good_and_refuses_bad(stack: Stack) -> None
 
 
 def test_third_policy_appears_in_decisions(stack: Stack) -> None:
-    t0 = time.monotonic()
     stack.start_policy("policy_third", "third", "third", "other")
     stack.wait_usable(["pi_star", "pi1", "third"])
-    print(f"third policy usable {time.monotonic() - t0:.2f} s after its process started")
+    # From the new node's advertisement (its wall clock) to the planner's listing (the same
+    # machine's wall clock): discovery by graph polling, subscription, mirroring.
+    listing = stack.probe.monitor.policies or {}
+    entry = next(p for p in listing["policies"] if p["name"] == "third")
+    noticed_s = listing["wall_time_s"] - entry["advertised_wall_s"]
+    print(f"planner mirrored the new policy {noticed_s:.2f} s after it advertised itself")
+    assert noticed_s < NOTICE_BOUND_S
     ds = stack.decisions(5, time.monotonic())
     assert all([p["name"] for p in d["policies"]] == ["pi_star", "pi1", "third"] for d in ds)
     assert all(len(d["policies"]) == 3 and all(0.0 <= p["collision_rate"] <= 1.0

@@ -156,9 +156,7 @@ class _Actor:
         self.steps = 0
 
     def _count_speeds(self, idx: np.ndarray) -> None:
-        v = np.clip(self.state.ego_v_mps[idx], 0.0, self.penalty.max_speed_mps - 1e-9)
-        cell = (v / self.penalty.max_speed_mps * self.penalty.bins).astype(np.int64)
-        self.speed_counts[idx, cell] += 1.0
+        self.speed_counts[idx, self.penalty.cells(self.state.ego_v_mps[idx])] += 1.0
 
     def reset(self, i: int, reference: DQNLearner) -> None:
         start: SimState | None = None
@@ -231,11 +229,9 @@ class ContingencyTrainer:
         metrics = np.zeros(len(ended))
         if ended.size and len(self.reference.buffer) > 0:
             ref_density = self.penalty.density(self._reference_speeds())
-            width = self.penalty.max_speed_mps / self.penalty.bins
             for j, i in enumerate(ended):
-                counts = actor.speed_counts[i]
-                density = counts / (counts.sum() * width)
-                metrics[j] = float(np.abs(density - ref_density).sum() * width)
+                density = self.penalty.density_of_counts(actor.speed_counts[i])
+                metrics[j] = self.penalty.metric_of_densities(density, ref_density)
                 if actor.spec.penalised:
                     penalties[j] = self.penalty.reward(metrics[j])
             reward[ended] += penalties.astype(np.float32)

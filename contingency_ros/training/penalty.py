@@ -30,21 +30,34 @@ class TrajectoryPenalty:
         if self.bins < 1 or self.max_speed_mps <= 0:
             raise ValueError(f"bad speed histogram: {self.bins} bins over {self.max_speed_mps} m/s")
 
+    def cells(self, speeds_mps: NDArray[np.floating]) -> NDArray[np.int64]:
+        """Histogram cell of each speed; speeds outside [0, v_max] go to the end cells. The one
+        binning used everywhere (the trainer counts episodes incrementally with it)."""
+        v = np.clip(np.asarray(speeds_mps, dtype=np.float64), 0.0, self.max_speed_mps - 1e-9)
+        return (v / self.max_speed_mps * self.bins).astype(np.int64)
+
+    def density_of_counts(self, counts: NDArray[np.number]) -> NDArray[np.float64]:
+        """Density [bins] from per-cell counts, integrating to 1 over [0, v_max]."""
+        total = float(np.sum(counts))
+        if total <= 0:
+            raise ValueError("speed density of an empty trajectory")
+        return np.asarray(counts, dtype=np.float64) / (total * self.max_speed_mps / self.bins)
+
     def density(self, speeds_mps: NDArray[np.floating]) -> NDArray[np.float64]:
         """Histogram density of ego speeds, [bins], integrating to 1 over [0, v_max]."""
-        v = np.clip(np.asarray(speeds_mps, dtype=np.float64), 0.0, self.max_speed_mps)
-        if v.size == 0:
+        cells = self.cells(speeds_mps)
+        if cells.size == 0:
             raise ValueError("speed density of an empty trajectory")
-        counts, _ = np.histogram(v, bins=self.bins, range=(0.0, self.max_speed_mps))
-        width = self.max_speed_mps / self.bins
-        return counts / (counts.sum() * width)
+        return self.density_of_counts(np.bincount(cells, minlength=self.bins))
 
     def metric(self, episode_speeds_mps: NDArray[np.floating],
                reference_speeds_mps: NDArray[np.floating]) -> float:
         """M: L1 distance between the two speed densities, in [0, 2]."""
-        width = self.max_speed_mps / self.bins
-        diff = self.density(episode_speeds_mps) - self.density(reference_speeds_mps)
-        return float(np.abs(diff).sum() * width)
+        return self.metric_of_densities(self.density(episode_speeds_mps),
+                                        self.density(reference_speeds_mps))
+
+    def metric_of_densities(self, a: NDArray[np.float64], b: NDArray[np.float64]) -> float:
+        return float(np.abs(a - b).sum() * self.max_speed_mps / self.bins)
 
     def reward(self, metric: float) -> float:
         """R_pen for a metric value M."""

@@ -1,0 +1,240 @@
+"""Bad input over the wire: the test process publishes malformed observations, scenes, weights,
+descriptions, commands and episode events into a running stack (real processes, realtime sim at
+10 Hz). Every one must be dropped with a diagnostic naming the problem; no node may crash, and
+the commands must keep coming from trusted policies."""
+
+from __future__ import annotations
+
+import functools
+import json
+import math
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+from geometry_msgs.msg import AccelStamped
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float32MultiArray, MultiArrayDimension, String
+
+from contingency_ros.ros import qos, topics
+from contingency_ros.ros.convert import DIGEST_PREFIX, action_msg, json_msg, weights_msg
+from contingency_ros.ros.testing import NodeSet, Probe, write_checkpoints
+from contingency_ros.ros.topics import Label
+from contingency_ros.scenario import load_scenario
+
+DOMAIN = 131
+SC = load_scenario()
+OBS_SIZE = SC.observation.size
+N_TARGETS = SC.targets.count
+FAR = "e999999/d0"     # a label no real decision has: rejection must come from the content
+
+
+class Env:
+    def __init__(self, nodes: NodeSet, probe: Probe, models: Path, started: float) -> None:
+        self.nodes, self.probe, self.models, self.started = nodes, probe, models, started
+
+    def check(self) -> None:
+        for p in self.nodes.procs:
+            if p.poll() is not None:
+                raise AssertionError(f"{p.name} died ({p.poll()}):\n{self.nodes.logs()}")
+
+    def problems(self, node: str, kind: str, since: float) -> list:
+        return [s for s in self.probe.monitor.problems(kind, since)
+                if s.name.startswith(node + ":")]
+
+    def expect(self, node: str, kind: str, count: int, since: float,
+               timeout_s: float = 15.0) -> list:
+        ok = self.probe.wait(lambda: len(self.problems(node, kind, since)) >= count, timeout_s,
+                             self.check)
+        got = self.problems(node, kind, since)
+        assert ok, f"{node}: {len(got)} '{kind}' diagnostics, expected {count}"
+        return got
+
+    def latest_label(self) -> Label:
+        assert self.probe.wait(lambda: bool(self.probe.monitor.decisions), 15.0, self.check)
+        return Label.parse(self.probe.monitor.decisions[-1][1]["label"])
+
+
+@pytest.fixture(scope="module")
+def env(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Env]:
+    tmp = tmp_path_factory.mktemp("bad_input")
+    models = write_checkpoints(tmp / "models", [("pi_star", "optimal", 0),
+                                                ("pi1_rbinit", "contingency", 1)])
+    nodes = NodeSet(DOMAIN, tmp / "logs")
+    probe = Probe(DOMAIN)
+    try:
+        nodes.start("sim_node", "sim_node", {"mode": "realtime", "realtime_rate_hz": 10.0,
+                                             "command_timeout_s": 0.5, "seed": 11})
+        nodes.start("planner_node", "planner_node", {"max_weights_bytes": 1 << 20})
+        nodes.start("policy_node", "policy_pi_star", {
+            "policy_name": "pi_star", "role": "optimal", "checkpoint": str(models / "pi_star")})
+        nodes.start("policy_node", "policy_pi1", {
+            "policy_name": "pi1", "role": "contingency",
+            "checkpoint": str(models / "pi1_rbinit")})
+        e = Env(nodes, probe, models, time.monotonic())
+        assert probe.wait(lambda: probe.monitor.usable_policies() == ["pi_star", "pi1"], 90.0,
+                          e.check), nodes.logs()
+        e.started = time.monotonic()
+        yield e
+    finally:
+        probe.close()
+        nodes.stop()
+        assert not [p.name for p in nodes.procs if p.running]
+
+
+def _obs(label: str, values: list[float]) -> Float32MultiArray:
+    msg = Float32MultiArray()
+    msg.layout.dim = [MultiArrayDimension(label=label, size=len(values), stride=len(values))]
+    msg.data = values
+    return msg
+
+
+def test_malformed_observations(env: Env) -> None:
+    since = time.monotonic()
+    bad = [
+        _obs(FAR, [0.5] * (OBS_SIZE - 1)),                       # wrong size
+        _obs(FAR, [0.5] * (OBS_SIZE - 1) + [math.nan]),          # NaN
+        _obs(FAR, [math.inf] + [0.5] * (OBS_SIZE - 1)),          # inf
+        _obs("garbage", [0.5] * OBS_SIZE),                       # not a label
+        _obs(FAR, [0.5] * 200_000),                              # oversize
+        Float32MultiArray(data=[0.5] * OBS_SIZE),                # no layout at all
+    ]
+    for msg in bad:
+        env.probe.publish(msg, topics.OBSERVATION, qos.STATE, subscribers=3)
+    for node in ("policy_pi_star", "policy_pi1", "planner_node"):
+        got = env.expect(node, "bad_observation", len(bad), since)
+        texts = " | ".join(s.message for s in got)
+        for needle in ("values", "NaN or inf", "not of the form", "layout.dim is empty"):
+            assert needle in texts, (node, texts)
+    # No policy answered them.
+    assert not any(d["label"] == FAR for _, d in env.probe.monitor.decisions)
+
+
+def test_duplicate_and_stale_labels(env: Env) -> None:
+    since = time.monotonic()
+    old = env.latest_label()
+    env.probe.publish(_obs(str(old), [0.1] * OBS_SIZE), topics.OBSERVATION, qos.STATE, 3)
+    def refused_by(node: str) -> bool:
+        return bool(env.problems(node, "duplicate_label", since)
+                    or env.problems(node, "out_of_order_label", since))
+
+    for node in ("policy_pi_star", "policy_pi1"):
+        assert env.probe.wait(functools.partial(refused_by, node), 15.0, env.check), node
+    # A stale scene, and a newer label with a stamp from the past.
+    scene = JointState(name=["ego"] + [f"target_{i}" for i in range(N_TARGETS)],
+                       position=[1.0] * (N_TARGETS + 1), velocity=[5.0] * (N_TARGETS + 1),
+                       effort=[0.0] + [9.0] * N_TARGETS)
+    scene.header.frame_id = str(old)
+    env.probe.publish(scene, topics.SCENE, qos.STATE)
+    scene.header.frame_id = str(Label(old.episode, old.decision + 100_000))
+    env.probe.publish(scene, topics.SCENE, qos.STATE)          # stamp 0: older than any
+    assert env.probe.wait(lambda: bool(env.problems("planner_node", "duplicate_label", since)
+                                       or env.problems("planner_node", "out_of_order_label",
+                                                       since)), 15.0, env.check)
+    env.expect("planner_node", "out_of_order_stamp", 1, since)
+
+
+def test_malformed_scenes(env: Env) -> None:
+    since = time.monotonic()
+    n = N_TARGETS + 1
+    names = ["ego"] + [f"target_{i}" for i in range(N_TARGETS)]
+
+    def scene(**kw: object) -> JointState:
+        fields = {"name": names, "position": [1.0] * n, "velocity": [5.0] * n,
+                  "effort": [0.0] + [9.0] * N_TARGETS, **kw}
+        msg = JointState(**{k: v for k, v in fields.items() if k != "frame_id"})
+        msg.header.frame_id = str(fields.get("frame_id", FAR))
+        return msg
+
+    bad = [scene(velocity=[5.0] * (n - 1)),                      # inconsistent lengths
+           scene(position=[math.nan] * n),                       # NaN
+           scene(name=["a"] * n),                                # wrong joint names
+           scene(name=names[:-1], position=[1.0] * (n - 1), velocity=[5.0] * (n - 1),
+                 effort=[0.0] * (n - 1)),                        # wrong target count
+           scene(frame_id="episode three"),                      # not a label
+           scene(velocity=[-5.0] * n)]                           # negative speeds
+    for msg in bad:
+        env.probe.publish(msg, topics.SCENE, qos.STATE)
+    got = env.expect("planner_node", "bad_scene", len(bad), since)
+    texts = " | ".join(s.message for s in got)
+    for needle in ("inconsistent array lengths", "NaN or inf", "joint names", "targets",
+                   "not of the form", "speeds outside"):
+        assert needle in texts, texts
+
+
+def test_weights_failing_digest_and_oversize_weights_are_refused(env: Env) -> None:
+    since = time.monotonic()
+    meta = json.loads((env.models / "pi_star.json").read_text())
+    other_weights = (env.models / "pi1_rbinit.safetensors").read_bytes()
+    # "forged": pi_star's metadata and digest, pi1's weights claiming to be pi_star's.
+    for name, weights in (("forged", other_weights), ("huge", b"\0" * (2 << 20))):
+        desc = {"name": name, "role": "contingency", "weights_sha256": meta["weights_sha256"],
+                "metadata": meta, "since_wall_s": time.time()}
+        env.probe.publish(json_msg(desc), topics.policy_topic(name, "description"), qos.LATCHED,
+                          subscribers=0)
+        env.probe.publish(weights_msg(weights, meta["weights_sha256"]),
+                          topics.policy_topic(name, "weights"), qos.LATCHED, subscribers=0)
+        # Alive: only the weights can be the reason for refusing it.
+        env.probe.publisher(Float32MultiArray, topics.policy_topic(name, "action"),
+                            qos.action_publisher())
+    got = env.expect("planner_node", "refused_weights", 2, since, timeout_s=30.0)
+    texts = " | ".join(s.message for s in got)
+    assert "digest" in texts and "forged" in texts, texts
+    assert "more than the limit" in texts, texts
+
+    def listed() -> dict:
+        return {p["name"]: p for p in (env.probe.monitor.policies or {}).get("policies", [])}
+
+    assert env.probe.wait(lambda: listed().get("forged", {}).get("state") == "refused", 15.0)
+    assert env.probe.monitor.usable_policies() == ["pi_star", "pi1"]
+    t = time.monotonic()
+    assert env.probe.wait(lambda: len(env.probe.decisions_since(t)) >= 5, 15.0, env.check)
+    assert all([p["name"] for p in d["policies"]] == ["pi_star", "pi1"]
+               for d in env.probe.decisions_since(t))
+
+
+def test_bad_description_and_bad_action(env: Env) -> None:
+    since = time.monotonic()
+    env.probe.publish(String(data="{not json"), topics.policy_topic("garbled", "description"),
+                      qos.LATCHED, subscribers=0)
+    env.expect("planner_node", "bad_description", 1, since, timeout_s=30.0)
+    # An action with an index outside the action set, on a known policy's topic.
+    pub = env.probe.publisher(Float32MultiArray, topics.policy_topic("pi1", "action"),
+                              qos.action_publisher())
+    assert env.probe.wait(lambda: pub.get_subscription_count() >= 1, 15.0)
+    import numpy as np
+
+    msg = action_msg(Label(0, 0), 0, np.zeros(6, np.float32), "0" * 64)
+    msg.data[0] = 17.0
+    pub.publish(msg)
+    env.expect("planner_node", "bad_action", 1, since)
+
+
+def test_bad_commands_and_episode_events(env: Env) -> None:
+    since = time.monotonic()
+    current = env.latest_label()
+    for label, accel in ((str(current), 3.3), (str(current), math.nan), ("nope", 1.0)):
+        cmd = AccelStamped()
+        cmd.header.frame_id = label
+        cmd.accel.linear.x = accel
+        env.probe.publish(cmd, topics.COMMAND, qos.STATE)
+    got = env.expect("sim_node", "bad_command", 3, since)
+    texts = " | ".join(s.message for s in got)
+    assert "not in the action set" in texts and "acceleration is nan" in texts, texts
+    for text in ("not json", json.dumps({"event": "start", "episode": "x", "seed": 0}),
+                 json.dumps([1, 2])):
+        env.probe.publish(String(data=text), topics.EPISODE, qos.EPISODE, subscribers=3)
+    env.expect("planner_node", "bad_episode_event", 3, since)
+    env.expect("policy_pi_star", "bad_episode_event", 3, since)
+
+
+def test_nodes_survived_and_commands_kept_coming_from_trusted_policies(env: Env) -> None:
+    env.check()
+    t = time.monotonic()
+    assert env.probe.wait(lambda: len(env.probe.decisions_since(t)) >= 10, 15.0, env.check)
+    sources = {d["source"] for d in env.probe.decisions_since(env.started)}
+    assert sources <= {"policy_node", "mirror"}, sources
+    # The sim never had to fall back: a command came for every decision.
+    assert not env.problems("sim_node", "command_timeout", env.started)
+    assert DIGEST_PREFIX == "sha256:"
