@@ -10,12 +10,15 @@ Three stacks of real processes (sim_node, two policy_nodes, planner_node with M 
   two extra subscriptions cost CPU, so throughput is measured before it subscribes);
 * idle: the realtime stack after the graph is up and before its episodes start: CPU share of each
   node process over a window (from /proc);
-* realtime at 10 Hz (``sim_node.realtime_rate_hz=10``; the scenario's own rate is 2 Hz): jitter
-  = |inter-arrival time of /sim/scene at the probe - 100 ms|, p99, plus the sim's own tick
-  lateness p99 from its /diagnostics summary.
+* realtime at 10 Hz (``sim_node.realtime_rate_hz=10.0``; the scenario's own rate is 2 Hz):
+  jitter = how late each step runs after its scheduled instant, measured by the sim on its
+  monotonic clock and reported (every sample) in its /diagnostics summaries; p50/p99 over the
+  window. Also shown: |inter-arrival time of /sim/scene at the probe - 100 ms|, which adds the
+  delivery and the probe's own scheduling.
 
-Checkpoints: --models DIR (default models/ if it holds pi_star, else random-weight policies
-written to a temporary directory: the loop's cost does not depend on the weights).
+Checkpoints: --models DIR (default models/ if its pi_star and pi1_rbinit fit the scenario, else
+random-weight policies written to a temporary directory; the weights change the episodes, hence
+how often the belief's support is enumerated, not the machinery's cost per message).
 
 Prints a table, then one JSON line with lockstep_decisions_per_s, obs_to_cmd_p99_ms,
 realtime_jitter_p99_ms (and more).
@@ -69,6 +72,21 @@ def make_models(directory: Path) -> Path:
         save_policy(directory / name, net, name=name, role=role, scenario=sc, training={},
                     seed=i)
     return directory
+
+
+def shipped_models() -> Path | None:
+    """models/ if both of the stack's checkpoints there fit the scenario in use."""
+    from contingency_ros.checkpoint import CheckpointError, load_checkpoint
+    from contingency_ros.scenario import load_scenario
+
+    shipped = SOURCE_ROOT / "models"
+    try:
+        for name in ("pi_star", "pi1_rbinit"):
+            load_checkpoint(shipped / f"{name}.safetensors", load_scenario())
+    except CheckpointError as exc:
+        print(f"not using {shipped}: {exc}", file=sys.stderr)
+        return None
+    return shipped
 
 
 class Probe:
@@ -158,15 +176,16 @@ def realtime(args: argparse.Namespace) -> dict[str, Any]:
         m.spin_for(args.realtime_s)
         times = np.array(probe.scene_times)
         jitter = np.abs(np.diff(times) * 1e3 - 100.0)
-        lateness = [float(v.value) for t, s in m.diagnostics if t >= since
-                    and s.name == "sim_node: status" for v in s.values
-                    if v.key == "tick_lateness_p99_ms" and v.value]
+        lateness = np.array([float(x) for t, s in m.diagnostics if t >= since
+                             and s.name == "sim_node: status" for v in s.values
+                             if v.key == "tick_lateness_ms" and v.value
+                             for x in v.value.split(",")])
         late = sum(int(r.end["late_commands"]) for r in m.episodes.values() if r.end)
         skipped = [int(v.value) for t, s in m.diagnostics if s.name == "sim_node: status"
                    for v in s.values if v.key == "skipped_ticks"]
     finally:
         stack.stop()
-    return {"jitter_ms": jitter, "sim_lateness_p99_ms": max(lateness) if lateness else None,
+    return {"jitter_ms": jitter, "lateness_ms": lateness,
             "idle_cpu": idle, "late_commands": late,
             "skipped_ticks": skipped[-1] if skipped else None}
 
@@ -183,31 +202,34 @@ def main() -> int:
     args = ap.parse_args()
     tmp = tempfile.TemporaryDirectory(prefix="ros-loop-")
     if args.models is None:
-        shipped = SOURCE_ROOT / "models"
-        args.models = (shipped if (shipped / "pi_star.safetensors").exists()
-                       else make_models(Path(tmp.name)))
+        args.models = shipped_models() or make_models(Path(tmp.name))
     args.log_dir = args.log_dir or tmp.name
     ls = lockstep(args)
     rt = realtime(args)
-    lat, jit = ls["latency_ms"], rt["jitter_ms"]
+    lat, late, arr = ls["latency_ms"], rt["lateness_ms"], rt["jitter_ms"]
 
     def pct(a: np.ndarray, q: float) -> float:
         return float(np.percentile(a, q)) if a.size else float("nan")
 
     rows = [
-        ("lockstep decisions/s (M = 200)", f"{ls['decisions_per_s']:.1f}", ">= 150"),
+        ("lockstep decisions/s (M = 200)", f"{ls['decisions_per_s']:.1f}",
+         TARGETS["lockstep_decisions_per_s"]),
         ("obs -> command latency p50 (ms)", f"{pct(lat, 50):.2f}", ""),
         ("obs -> command latency p99 (ms)", f"{pct(lat, 99):.2f}", ""),
-        ("realtime 10 Hz jitter p99 (ms)", f"{pct(jit, 99):.2f}", "<= 5"),
-        ("realtime 10 Hz jitter p50 (ms)", f"{pct(jit, 50):.2f}", ""),
-        ("sim tick lateness p99 (ms)", f"{rt['sim_lateness_p99_ms']}", ""),
-        ("realtime late commands", f"{rt['late_commands']}", ""),
+        (f"realtime 10 Hz tick jitter p99 (ms, {late.size} ticks)", f"{pct(late, 99):.2f}",
+         TARGETS["realtime_jitter_p99_ms"]),
+        ("realtime 10 Hz tick jitter p50 (ms)", f"{pct(late, 50):.2f}", ""),
+        ("  /sim/scene inter-arrival jitter p99 at a subscriber (ms)", f"{pct(arr, 99):.2f}", ""),
+        ("realtime late commands / skipped ticks",
+         f"{rt['late_commands']} / {rt['skipped_ticks']}", ""),
         ("idle stack CPU, all nodes (% of a core)", f"{sum(rt['idle_cpu'].values()):.1f}", ""),
         *[(f"  idle {k}", f"{v:.1f}", "") for k, v in rt["idle_cpu"].items()],
         ("lockstep CPU, all nodes (% of a core)", f"{sum(ls['cpu'].values()):.1f}", ""),
         *[(f"  lockstep {k}", f"{v:.1f}", "") for k, v in ls["cpu"].items()],
     ]
-    print(f"ROS 2 loop, {os.cpu_count()} cores, models {args.models}")
+    load = os.getloadavg()[0]
+    print(f"ROS 2 loop, {os.cpu_count()} cores (load average {load:.2f} before the run), "
+          f"models {args.models}")
     width = max(len(r[0]) for r in rows)
     print(f"| {'measure':{width}s} | value | target |")
     print(f"|{'-' * (width + 2)}|------:|--------|")
@@ -216,8 +238,9 @@ def main() -> int:
     print(json.dumps({
         "lockstep_decisions_per_s": round(ls["decisions_per_s"], 1),
         "obs_to_cmd_p50_ms": round(pct(lat, 50), 3), "obs_to_cmd_p99_ms": round(pct(lat, 99), 3),
-        "realtime_jitter_p99_ms": round(pct(jit, 99), 3),
-        "sim_tick_lateness_p99_ms": rt["sim_lateness_p99_ms"],
+        "realtime_jitter_p99_ms": round(pct(late, 99), 3),
+        "realtime_jitter_p50_ms": round(pct(late, 50), 3),
+        "scene_interarrival_jitter_p99_ms": round(pct(arr, 99), 3),
         "idle_cpu_percent": round(sum(rt["idle_cpu"].values()), 2),
         "lockstep_fallback_decisions": ls["fallback_decisions"],
         "realtime_late_commands": rt["late_commands"]}))

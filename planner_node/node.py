@@ -55,7 +55,7 @@ from contingency_ros.ros.convert import (
 )
 from contingency_ros.ros.diagnostics import ERROR, OK, WARN, Diagnostics
 from contingency_ros.ros.fallback import SafeFallbackPolicy
-from contingency_ros.ros.runtime import ParameterError, declare, describe
+from contingency_ros.ros.runtime import ParameterError, declare, describe, guarded
 from contingency_ros.ros.topics import Label
 from contingency_ros.scenario import ScenarioError, load_scenario
 from contingency_ros.simulator import Simulator
@@ -87,6 +87,10 @@ class PolicyEntry:
     refused: str | None = None          # why its current checkpoint was refused
     alive_count: int | None = None      # from liveliness events; None until the first
     publishers: int = 0                 # action publishers in the graph (last poll)
+    # Valid actions vouch for the node until this (monotonic) time: a node that is serving is
+    # alive even if a liveliness assertion got lost on a starved machine.
+    active_until: float = 0.0
+    was_alive: bool = False             # as last published on /planner/policies
     actions: OrderedDict[Label, ServedAction] = field(default_factory=OrderedDict)
 
     @property
@@ -100,6 +104,8 @@ class PolicyEntry:
 
     @property
     def alive(self) -> bool:
+        if time.monotonic() < self.active_until:
+            return True
         return self.alive_count > 0 if self.alive_count is not None else self.publishers > 0
 
     def state(self) -> str:
@@ -128,6 +134,7 @@ class Pending:
     step: ControlStep
     used: list[PolicyEntry]             # the policies planned over, in order
     chosen: PolicyEntry | None          # None: fallback
+    planned: float = 0.0                # wall time act() returned
 
 
 class PlannerNode(Node):
@@ -158,10 +165,12 @@ class PlannerNode(Node):
         self.pub_command = self.create_publisher(AccelStamped, topics.COMMAND, qos.STATE)
         self.pub_decision = self.create_publisher(String, topics.DECISION, qos.DECISION)
         self.pub_policies = self.create_publisher(String, topics.PLANNER_POLICIES, qos.LATCHED)
-        self.create_subscription(JointState, topics.SCENE, self._on_scene, qos.STATE)
-        self.create_subscription(Float32MultiArray, topics.OBSERVATION, self._on_observation,
+        self.create_subscription(JointState, topics.SCENE, guarded(self, self._on_scene),
                                  qos.STATE)
-        self.create_subscription(String, topics.EPISODE, self._on_episode, qos.EPISODE)
+        self.create_subscription(Float32MultiArray, topics.OBSERVATION,
+                                 guarded(self, self._on_observation), qos.STATE)
+        self.create_subscription(String, topics.EPISODE, guarded(self, self._on_episode),
+                                 qos.EPISODE)
         self.add_post_set_parameters_callback(self._apply_change)
 
         self.entries: dict[str, PolicyEntry] = {}
@@ -173,7 +182,7 @@ class PlannerNode(Node):
         self.pending: Pending | None = None
         self.wire_obs: OrderedDict[Label, NDArray[np.float32]] = OrderedDict()
         self.scene_obs: OrderedDict[Label, NDArray[np.float32]] = OrderedDict()
-        self.mismatch_reported: OrderedDict[Label, bool] = OrderedDict()
+        self.obs_checked: OrderedDict[Label, bool] = OrderedDict()
         self.sources: Counter[str] = Counter()
         self.decisions = 0
         self.next_poll = 0.0
@@ -226,6 +235,7 @@ class PlannerNode(Node):
         self.controller.reset(self.scenario.targets.count)
         for msg in (AccelStamped(), String(data="{}")):
             serialize_message(msg)
+        import contingency_ros.checkpoint  # noqa: F401 - torch loads now, not at the first mirror
 
     # ------------------------------------------------------------------------- policies
     def _poll_graph(self) -> None:
@@ -245,15 +255,27 @@ class PlannerNode(Node):
     def _add_entry(self, name: str) -> None:
         entry = PolicyEntry(name)
         self.entries[name] = entry
-        events = SubscriptionEventCallbacks(
-            liveliness=lambda info: self._on_liveliness(entry, info))
+
+        def on_liveliness(info: QoSLivelinessChangedInfo) -> None:
+            self._on_liveliness(entry, info)
+
+        def on_description(msg: String) -> None:
+            self._on_description(entry, msg)
+
+        def on_weights(msg: UInt8MultiArray) -> None:
+            self._on_weights(entry, msg)
+
+        def on_action(msg: Float32MultiArray) -> None:
+            self._on_action(entry, msg)
+
+        events = SubscriptionEventCallbacks(liveliness=guarded(self, on_liveliness))
         entry.subscriptions = [
             self.create_subscription(String, topics.policy_topic(name, "description"),
-                                     lambda m: self._on_description(entry, m), qos.LATCHED),
+                                     guarded(self, on_description), qos.LATCHED),
             self.create_subscription(UInt8MultiArray, topics.policy_topic(name, "weights"),
-                                     lambda m: self._on_weights(entry, m), qos.LATCHED),
+                                     guarded(self, on_weights), qos.LATCHED),
             self.create_subscription(Float32MultiArray, topics.policy_topic(name, "action"),
-                                     lambda m: self._on_action(entry, m),
+                                     guarded(self, on_action),
                                      qos.action_subscription(self.liveliness_lease_s),
                                      event_callbacks=events),
         ]
@@ -266,11 +288,7 @@ class PlannerNode(Node):
         self.get_logger().info(f"policy {entry.name} {why}")
 
     def _on_liveliness(self, entry: PolicyEntry, info: QoSLivelinessChangedInfo) -> None:
-        was = entry.usable
         entry.alive_count = int(info.alive_count)
-        if was and not entry.alive:
-            self.diag.problem("policy_lost", f"policy {entry.name}: action publisher lost "
-                              "liveliness; dropped", values={"policy": entry.name})
         self._publish_policies()
 
     def _on_description(self, entry: PolicyEntry, msg: String) -> None:
@@ -300,8 +318,11 @@ class PlannerNode(Node):
         try:
             entry.weights, entry.weights_claimed = parse_weights(msg, self.max_weights_bytes)
         except MessageError as exc:
-            self.diag.problem("refused_weights", f"policy {entry.name}: {exc}", ERROR,
+            entry.weights, entry.weights_claimed = None, None
+            entry.refused = f"policy {entry.name}: {exc}"
+            self.diag.problem("refused_weights", entry.refused, ERROR,
                               values={"policy": entry.name})
+            self._publish_policies()
             return
         entry.refused = None
         self._try_mirror(entry)
@@ -340,8 +361,16 @@ class PlannerNode(Node):
                       key=lambda e: (ROLE_ORDER.get(e.role, 9), e.name))
 
     def _publish_policies(self) -> None:
+        for e in self.entries.values():
+            alive = e.alive
+            if e.was_alive and not alive:
+                self.diag.problem("policy_lost", f"policy {e.name}: action publisher lost "
+                                  "liveliness and no action since; dropped",
+                                  values={"policy": e.name})
+            e.was_alive = alive
         listing = [{"name": e.name, "role": e.role, "weights_sha256": e.digest,
-                    "state": e.state(), "alive": e.alive, "reason": e.refused}
+                    "state": e.state(), "alive": e.alive, "reason": e.refused,
+                    "advertised_wall_s": (e.description or {}).get("since_wall_s")}
                    for e in sorted(self.entries.values(), key=lambda e: e.name)]
         usable = [e.name for e in self.ordered_usable()]
         text = json.dumps({"usable": usable, "policies": listing}, sort_keys=True)
@@ -360,6 +389,7 @@ class PlannerNode(Node):
                               values={"policy": entry.name})
             return
         _bounded_put(entry.actions, served.label, served)
+        entry.active_until = time.monotonic() + self.liveliness_lease_s
         p = self.pending
         if p is not None and p.chosen is entry and p.scene.label == served.label:
             self._finish(served)
@@ -397,18 +427,27 @@ class PlannerNode(Node):
         if label in self.wire_obs:
             self.diag.problem("duplicate_label", f"observation {label} received twice")
             return
+        if (self.last_label is not None and label < self.last_label
+                and label not in self.scene_obs):
+            self.diag.problem("out_of_order_label", f"observation {label} is older than the "
+                              f"latest scene {self.last_label}: dropped")
+            return
         _bounded_put(self.wire_obs, label, obs)
         self._check_observation(label)
 
     def _check_observation(self, label: Label) -> bool | None:
         """Whether the observation on the wire equals the one the scene implies (None: one of
         them has not arrived). A mismatch means the policy nodes saw something else."""
+        known = self.obs_checked.get(label)
+        if known is not None:
+            return known
         wire, ours = self.wire_obs.get(label), self.scene_obs.get(label)
         if wire is None or ours is None:
             return None
-        same = bool(np.allclose(wire, ours, rtol=0.0, atol=1e-6))
-        if not same and label not in self.mismatch_reported:
-            _bounded_put(self.mismatch_reported, label, True)
+        # Both are float32 of the same float64 computation (the scene is exact): equal bits.
+        same = bool(np.array_equal(wire, ours))
+        _bounded_put(self.obs_checked, label, same)
+        if not same:
             self.diag.problem("observation_mismatch", f"observation {label} differs from the "
                               "one its scene implies; served actions for it are not trusted")
         return same
@@ -455,7 +494,7 @@ class PlannerNode(Node):
         self._check_observation(scene.label)
         chosen = used[step.policy_index] if used else None
         self.pending = Pending(scene, received, received + self.action_deadline_s, step, used,
-                               chosen)
+                               chosen, time.monotonic())
         if chosen is None:
             self.diag.problem("no_usable_policy", f"decision {scene.label}: no usable policy; "
                               "safe fallback drives", ERROR)
@@ -504,6 +543,7 @@ class PlannerNode(Node):
             "configurations": d.configurations, "enumerated": d.enumerated,
             "rollout_decisions": d.rollout_decisions,
             "compute_time_ms": round(d.compute_time_s * 1e3, 3),
+            "act_ms": round((p.planned - p.received) * 1e3, 3),
             "latency_ms": round(latency_ms, 3),
             "observation_consistent": self._check_observation(label),
         }
@@ -521,6 +561,9 @@ class PlannerNode(Node):
             wake = min(wake, self.pending.deadline)
         if self.held is not None:
             wake = min(wake, self.held[1] + self.episode_event_wait_s)
+        for e in self.entries.values():
+            if e.was_alive and e.alive_count == 0:     # alive only by its recent actions
+                wake = min(wake, e.active_until)
         return wake - now
 
     def on_wake(self) -> None:
@@ -537,6 +580,9 @@ class PlannerNode(Node):
         if now >= self.next_poll:
             self.next_poll = now + self.graph_poll_period_s
             self._poll_graph()
+        elif any(e.was_alive and e.alive_count == 0 and now >= e.active_until
+                 for e in self.entries.values()):
+            self._publish_policies()
         if now >= self.next_summary:
             self.next_summary = now + self.diagnostics_period_s
             usable = [e.name for e in self.ordered_usable()]

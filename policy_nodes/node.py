@@ -22,6 +22,7 @@ import numpy as np
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.serialization import serialize_message
 from std_msgs.msg import Float32MultiArray, String, UInt8MultiArray
 
 from contingency_ros.ros import paths, qos, topics
@@ -34,7 +35,7 @@ from contingency_ros.ros.convert import (
     weights_msg,
 )
 from contingency_ros.ros.diagnostics import OK, Diagnostics
-from contingency_ros.ros.runtime import ParameterError, declare, describe
+from contingency_ros.ros.runtime import ParameterError, declare, describe, guarded
 from contingency_ros.ros.topics import Label
 from contingency_ros.scenario import Scenario, ScenarioError, load_scenario
 
@@ -113,15 +114,18 @@ class PolicyNode(Node):
             String, topics.policy_topic(name, "description"), qos.LATCHED)
         self.pub_weights = self.create_publisher(
             UInt8MultiArray, topics.policy_topic(name, "weights"), qos.LATCHED)
-        self.create_subscription(Float32MultiArray, topics.OBSERVATION, self._on_observation,
-                                 qos.STATE)
-        self.create_subscription(String, topics.EPISODE, self._on_episode, qos.EPISODE)
+        self.create_subscription(Float32MultiArray, topics.OBSERVATION,
+                                 guarded(self, self._on_observation), qos.STATE)
+        self.create_subscription(String, topics.EPISODE, guarded(self, self._on_episode),
+                                 qos.EPISODE)
         self.add_on_set_parameters_callback(self._validate_change)
         self.add_post_set_parameters_callback(self._apply_change)
         self.last_label: Label | None = None
         self.served = 0
         self.reloads = 0
         self.next_summary = 0.0
+        # The first serialisation of a type costs tens of ms: not in the first decision.
+        serialize_message(action_msg(Label(0, 0), 0, np.zeros(self.n_actions, np.float32), ""))
         self._advertise()
 
     # ----------------------------------------------------------------------- parameters
@@ -161,9 +165,11 @@ class PolicyNode(Node):
             if p.name == "checkpoint":
                 try:
                     self._pending = load(str(p.value), self.scenario, self.allow_other_scenario)
-                except CheckpointError as exc:
-                    self.diag.problem("refused_checkpoint", str(exc))
-                    return SetParametersResult(successful=False, reason=str(exc))
+                except Exception as exc:   # CheckpointError, or any loader failure
+                    reason = str(exc) if isinstance(exc, CheckpointError) else (
+                        f"{p.value}: cannot load ({type(exc).__name__}: {exc})")
+                    self.diag.problem("refused_checkpoint", reason)
+                    return SetParametersResult(successful=False, reason=reason)
         return SetParametersResult(successful=True)
 
     def _apply_change(self, params: list[Parameter]) -> None:

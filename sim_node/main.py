@@ -7,6 +7,9 @@ from collections.abc import Sequence
 
 
 def main(args: Sequence[str] | None = None) -> int:
+    from contingency_ros.ros.runtime_env import limit_threads
+
+    limit_threads()     # before numpy loads
     from contingency_ros.ros.runtime import spin
 
     from .node import SimNode

@@ -21,9 +21,9 @@ from typing import Any
 import numpy as np
 from geometry_msgs.msg import AccelStamped
 from nav_msgs.msg import Odometry
-from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.serialization import serialize_message
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float32MultiArray, String
@@ -41,17 +41,19 @@ from contingency_ros.ros.convert import (
     observation_msg,
     odom_msg,
     parse_command,
+    time_msg,
     time_ns,
 )
 from contingency_ros.ros.diagnostics import OK, WARN, Diagnostics
 from contingency_ros.ros.fallback import SafeFallbackPolicy
-from contingency_ros.ros.runtime import ParameterError, declare, describe
+from contingency_ros.ros.runtime import ParameterError, declare, describe, guarded
 from contingency_ros.ros.topics import Label
 from contingency_ros.scenario import ScenarioError, load_scenario
 from contingency_ros.simulator import SimState, Simulator
 
 MODES = ("lockstep", "realtime")
 SIM_TIME_START_NS = 1_000_000_000   # sim time starts at 1 s: a zero stamp reads as "unset"
+TICK_SLEEP_S = 0.002                # realtime: how early the loop wakes before a tick
 
 
 class SimNode(Node):
@@ -68,7 +70,7 @@ class SimNode(Node):
         self.codec = SceneCodec(scenario.targets.count, scenario.ego.max_speed_mps)
         self.markers = MarkerBuilder(self.sim)
         self.fallback = SafeFallbackPolicy(self.sim)
-        self.diag = Diagnostics(self)
+        self.diag = Diagnostics(self, lambda: time_msg(self.sim_ns))
 
         self.pub_clock = self.create_publisher(Clock, topics.CLOCK, qos.CLOCK)
         self.pub_scene = self.create_publisher(JointState, topics.SCENE, qos.STATE)
@@ -76,9 +78,10 @@ class SimNode(Node):
         self.pub_odom = self.create_publisher(Odometry, topics.EGO_ODOM, qos.STATE)
         self.pub_markers = self.create_publisher(MarkerArray, topics.MARKERS, qos.MARKERS)
         self.pub_episode = self.create_publisher(String, topics.EPISODE, qos.EPISODE)
-        self.create_subscription(AccelStamped, topics.COMMAND, self._on_command, qos.STATE)
-        self.create_service(Trigger, topics.SIM_START, self._on_start_request)
-        self.add_on_set_parameters_callback(self._validate_change)
+        self.create_subscription(AccelStamped, topics.COMMAND, guarded(self, self._on_command),
+                                 qos.STATE)
+        self.create_service(Trigger, topics.SIM_START, guarded(self, self._on_start_request))
+        # Ranges and read-only flags are enforced by rclpy; accepted changes apply here.
         self.add_post_set_parameters_callback(self._apply_change)
 
         self.sim_ns = SIM_TIME_START_NS
@@ -87,7 +90,6 @@ class SimNode(Node):
         self.episode = -1
         self.state: SimState | None = None
         self.label: Label | None = None          # the decision awaiting its command
-        self.scene_stamp_ns = 0
         self.applied_accel = 0.0
         self.command: int | None = None          # action index for self.label, once arrived
         self.last_command: int | None = None     # realtime: what holds when one is late
@@ -102,11 +104,25 @@ class SimNode(Node):
         self.decisions_total = 0
         self.episodes_done = 0
         self.next_marker = 0.0
+        self.next_clock = 0.0
         self.next_summary = 0.0
         self.perception_rng: np.random.Generator | None = None
+        self._warm_up()
         self.get_logger().info(
             f"{self.mode} mode, seed {self.seed}, episodes {self.episodes or 'unlimited'}, "
             f"{'autostart' if self.autostart else f'waiting for {topics.SIM_START}'}")
+
+    def _warm_up(self) -> None:
+        """The first step, observation and serialisation of each type cost tens of ms: pay
+        them now rather than in the first decision (a late first realtime tick otherwise)."""
+        state = episode_initial_state(self.sim, self.seed, 0, self.p_aggressive)
+        label = Label(0, 0)
+        for msg in (self.codec.message(state, label, 0, 0.0),
+                    observation_msg(self.sim.observation(state)[0], label), clock_msg(0),
+                    odom_msg(self.sim.path, 0.0, 0.0, 0), self.markers.message(state, 0),
+                    json_msg({}), AccelStamped()):
+            serialize_message(msg)
+        self.sim.step(state, np.array([0]))
 
     # ----------------------------------------------------------------------- parameters
     def _declare_parameters(self) -> None:
@@ -131,6 +147,9 @@ class SimNode(Node):
         self.realtime_rate_hz: float = declare(self, "realtime_rate_hz", 0.0, describe(
             "Realtime step rate in Hz; 0 = 1 / decision_dt_s of the scenario (sim time then "
             "runs at wall speed).", read_only=True, float_range=(0.0, 1000.0)))
+        self.clock_max_rate_hz: float = declare(self, "clock_max_rate_hz", 50.0, describe(
+            "Most /clock messages per wall second (one per decision below that); 0 = one per "
+            "decision whatever the rate. Matters in lockstep only.", float_range=(0.0, 1e6)))
         self.marker_period_s: float = declare(self, "marker_period_s", 0.2, describe(
             "Wall seconds between /sim/markers messages; 0 = no markers.",
             float_range=(0.0, 3600.0)))
@@ -143,13 +162,10 @@ class SimNode(Node):
             "Wall seconds between status summaries on /diagnostics.",
             float_range=(0.05, 3600.0)))
 
-    def _validate_change(self, params: list[Parameter]) -> SetParametersResult:
-        # Ranges and read-only flags are enforced by rclpy before this callback runs.
-        return SetParametersResult(successful=True)
-
     def _apply_change(self, params: list[Parameter]) -> None:
         for p in params:
-            if p.name in ("command_timeout_s", "marker_period_s", "diagnostics_period_s"):
+            if p.name in ("command_timeout_s", "marker_period_s", "diagnostics_period_s",
+                          "clock_max_rate_hz"):
                 setattr(self, p.name, float(p.value))
 
     # ------------------------------------------------------------------------- episodes
@@ -189,12 +205,13 @@ class SimNode(Node):
         assert self.state is not None
         seen = self.sim.perceive(self.state, self.perception_rng)
         self.label = Label(self.episode, int(self.state.decision_index[0]))
-        self.scene_stamp_ns = self.sim_ns
         self.command = None
-        self.pub_clock.publish(clock_msg(self.sim_ns))
+        # Scene and observation first: they start the planner and the policies (the critical
+        # path of lockstep); /clock follows at once, stamped with the same time.
         self.pub_scene.publish(self.codec.message(seen, self.label, self.sim_ns,
                                                   self.applied_accel))
         self.pub_obs.publish(observation_msg(self.sim.observation(seen)[0], self.label))
+        self._publish_clock()
         self.pub_odom.publish(odom_msg(self.sim.path, float(self.state.ego_s_m[0]),
                                        float(self.state.ego_v_mps[0]), self.sim_ns))
         now = time.monotonic()
@@ -212,7 +229,7 @@ class SimNode(Node):
         if out.terminated[0] or out.truncated[0]:
             outcome = ("collision" if out.collided[0] else
                        "success" if out.success[0] else "timeout")
-            self.pub_clock.publish(clock_msg(self.sim_ns))
+            self._publish_clock()
             self.pub_episode.publish(json_msg({
                 "event": "end", "episode": self.episode, "seed": self.seed, "outcome": outcome,
                 "steps": int(self.state.decision_index[0]),
@@ -230,6 +247,17 @@ class SimNode(Node):
             self._begin_episode(self.episode + 1)
         else:
             self._publish_decision()
+
+    def _publish_clock(self) -> None:
+        """/clock at each decision, at most ``clock_max_rate_hz`` of wall time: every /clock costs
+        each use_sim_time node a callback in rclpy's TimeSource (~0.5 ms, a quarter of lockstep's
+        throughput at one per decision), and no stamp of the stack comes from a receiver's clock
+        (they all derive from the scene's)."""
+        now = time.monotonic()
+        if self.clock_max_rate_hz > 0.0 and now < self.next_clock:
+            return
+        self.next_clock = now + (1.0 / self.clock_max_rate_hz if self.clock_max_rate_hz else 0.0)
+        self.pub_clock.publish(clock_msg(self.sim_ns))
 
     def _fallback_action(self) -> int:
         assert self.state is not None
@@ -250,7 +278,9 @@ class SimNode(Node):
             return
         if self.label is None or label != self.label:
             if self.label is not None and label < self.label:
-                self.late_commands += 1
+                # Realtime counts a late command at its tick (the previous one held).
+                if self.mode == "lockstep":
+                    self.late_commands += 1
                 self.diag.problem("late_command", f"command {label} arrived after decision "
                                   f"{label} was taken; now at {self.label}")
             else:
@@ -275,7 +305,7 @@ class SimNode(Node):
                     return 0.0
                 wake = min(wake, self.deadline)
             else:
-                wake = min(wake, self.next_tick)
+                wake = min(wake, self.next_tick - TICK_SLEEP_S)
         return wake - now
 
     def on_wake(self) -> None:
@@ -304,10 +334,13 @@ class SimNode(Node):
             self._step(self._fallback_action())
 
     def _realtime(self, now: float) -> None:
-        if now < self.next_tick:
+        if now < self.next_tick - TICK_SLEEP_S:
             return
+        if now < self.next_tick:
+            # The last stretch in a plain sleep: more precise than the executor's timed wait.
+            time.sleep(self.next_tick - now)
+            now = time.monotonic()
         self.tick_lateness_s.append(now - self.next_tick)
-        del self.tick_lateness_s[:-1000]
         self.next_tick += self.period_s
         if now >= self.next_tick:     # ticks were missed: skip them rather than catch up
             missed = int((now - self.next_tick) / self.period_s) + 1
@@ -327,15 +360,20 @@ class SimNode(Node):
         self._step(action)
 
     def _summary(self) -> None:
-        lateness = np.array(self.tick_lateness_s[-200:]) * 1e3
+        lateness = np.array(self.tick_lateness_s) * 1e3     # ticks since the last summary
+        self.tick_lateness_s = []
         values: dict[str, object] = {
             "mode": self.mode, "episode": self.episode, "episodes_done": self.episodes_done,
             "decision": str(self.label) if self.label else "", "decisions": self.decisions_total,
             "late_commands": self.late_commands, "fallback_decisions": self.fallback_decisions,
             "sim_time_s": self.sim_ns / 1e9}
         if self.mode == "realtime":
-            values["tick_lateness_p99_ms"] = (f"{np.percentile(lateness, 99):.3f}"
-                                              if lateness.size else "")
+            for q in (50, 99, 100):
+                values[f"tick_lateness_p{q}_ms"] = (f"{np.percentile(lateness, q):.3f}"
+                                                    if lateness.size else "")
+            values["ticks"] = int(lateness.size)
+            # The samples themselves, so that a tool can take percentiles over a longer run.
+            values["tick_lateness_ms"] = ",".join(f"{x:.3f}" for x in lateness[:200])
             values["skipped_ticks"] = self.skipped_ticks
         level = WARN if self.fallback_decisions else OK
         text = ("waiting to start" if not self.started else "done" if self.done

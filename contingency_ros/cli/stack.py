@@ -192,6 +192,14 @@ class Stack:
                 raise StackError(f"node {p.name} exited unexpectedly with code {code}; "
                                  f"last lines of {p.log_path}:\n{p.log_tail()}")
 
+    def start_processes(self) -> None:
+        """Start every node process (once)."""
+        os.environ.update({k: v for k, v in self.env.items()
+                           if k.startswith("ROS_") or k == "AMENT_PREFIX_PATH"})
+        for p in self.procs:
+            if p.popen is None:
+                p.start(self.env)
+
     def start(self, trigger: bool = True) -> None:
         """Start the nodes, wait until the graph is up, then (``trigger``) start the episodes."""
         import rclpy
@@ -200,10 +208,7 @@ class Stack:
         from ..ros import topics
         from ..ros.monitor import StackMonitor
 
-        os.environ.update({k: v for k, v in self.env.items()
-                           if k.startswith("ROS_") or k == "AMENT_PREFIX_PATH"})
-        for p in self.procs:
-            p.start(self.env)
+        self.start_processes()
         self.context = rclpy.Context()
         rclpy.init(context=self.context, domain_id=self.args.domain_id,
                    signal_handler_options=SignalHandlerOptions.NO)
@@ -267,6 +272,27 @@ class Stack:
         while not m.spin_until(finished, 1.0, check):
             pass
         return [m.episodes[k] for k in sorted(printed)]
+
+    def wait_for_recorder(self, episodes: int, timeout_s: float) -> bool:
+        """Let the recorder close the file of every episode run before it is stopped (it closes
+        a file a grace period after the episode's end and reports ``files_closed`` in its
+        /diagnostics summary)."""
+        m = self.monitor
+        if not self.record or m is None or episodes == 0:
+            return True
+
+        def closed() -> int:
+            for _, status in reversed(m.diagnostics):
+                if status.name == "recorder_node: status":
+                    values = {kv.key: kv.value for kv in status.values}
+                    return int(values.get("files_closed", 0) or 0)
+            return 0
+
+        ok = m.spin_until(lambda: closed() >= episodes, timeout_s, self.check_nodes)
+        if not ok:
+            print(f"contingency-stack: the recorder closed {closed()} of {episodes} episode "
+                  f"files within {timeout_s:g} s", file=sys.stderr)
+        return ok
 
     def stop(self) -> dict[str, int]:
         import rclpy
@@ -345,9 +371,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     records: list[EpisodeRecord] = []
     code = 0
     try:
+        stack.start_processes()
         print(f"contingency-stack: {len(stack.procs)} nodes "
-              f"({', '.join(p.name for p in stack.procs)}), domain {args.domain_id}, "
-              f"logs in {args.log_dir}", flush=True)
+              f"({', '.join(f'{p.name} pid {p.pid}' for p in stack.procs)}), "
+              f"domain {args.domain_id}, logs in {args.log_dir}", flush=True)
         stack.start()
         t0 = time.monotonic()
         print(f"graph up; policies {', '.join(stack.policy_names)}; running "
@@ -363,6 +390,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         wall = time.monotonic() - t0
         if stack.monitor is not None and not records:
             records = [r for r in stack.monitor.episodes.values() if r.end is not None]
+        if code == 0:
+            try:
+                stack.wait_for_recorder(len(records), args.stop_timeout)
+            except (StackError, KeyboardInterrupt) as exc:
+                print(f"contingency-stack: {exc or 'interrupted'}", file=sys.stderr)
+                code = 1 if isinstance(exc, StackError) else 130
         codes = stack.stop()
         signal.signal(signal.SIGTERM, previous)
     killed = [name for name, c in codes.items() if c not in (0, -signal.SIGINT)]

@@ -5,8 +5,9 @@ from __future__ import annotations
 
 import time
 from collections import Counter
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 
+from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.node import Node
 
@@ -27,8 +28,10 @@ class Diagnostics:
 
     LOG_EVERY_S = 2.0
 
-    def __init__(self, node: Node) -> None:
+    def __init__(self, node: Node, stamp: Callable[[], Time] | None = None) -> None:
         self._node = node
+        # The sim, which is the clock, stamps with its own simulated time.
+        self._stamp = stamp or (lambda: node.get_clock().now().to_msg())
         self._name = node.get_name()
         self._pub = node.create_publisher(DiagnosticArray, DIAGNOSTICS, qos.DIAGNOSTICS)
         self.counts: Counter[str] = Counter()
@@ -36,7 +39,7 @@ class Diagnostics:
 
     def _publish(self, statuses: list[DiagnosticStatus]) -> None:
         msg = DiagnosticArray(status=statuses)
-        msg.header.stamp = self._node.get_clock().now().to_msg()
+        msg.header.stamp = self._stamp()
         self._pub.publish(msg)
 
     def status(self, level: int, kind: str, text: str,
@@ -55,7 +58,11 @@ class Diagnostics:
             self._last_log[kind] = now
             logger = self._node.get_logger()
             suffix = f" ({self.counts[kind]} so far)" if self.counts[kind] > 1 else ""
-            (logger.error if level == ERROR else logger.warning)(f"{kind}: {text}{suffix}")
+            # One call site per severity: rclpy refuses a call site that changes severity.
+            if level == ERROR:
+                logger.error(f"{kind}: {text}{suffix}")
+            else:
+                logger.warning(f"{kind}: {text}{suffix}")
         self._publish([self.status(level, kind, text, {"count": self.counts[kind],
                                                         **(values or {})})])
 

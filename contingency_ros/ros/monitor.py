@@ -5,7 +5,6 @@ and diagnostics, collected per episode. Used by ``contingency-stack``, the bench
 from __future__ import annotations
 
 import itertools
-import json
 import time
 from collections import Counter, deque
 from collections.abc import Callable
@@ -21,6 +20,7 @@ from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from . import qos, topics
+from .convert import MessageError, parse_episode_event, parse_json
 
 
 @dataclass
@@ -68,6 +68,7 @@ class StackMonitor(Node):
         self.decisions: deque[tuple[float, dict[str, Any]]] = deque(maxlen=keep_decisions or 1)
         self.keep_decisions = keep_decisions
         self.decision_count = 0
+        self.malformed = 0          # messages on the watched topics that did not parse
         self.diagnostics: deque[tuple[float, Any]] = deque(maxlen=5000)
         self.create_subscription(String, topics.EPISODE, self._on_episode, qos.EPISODE)
         self.create_subscription(String, topics.DECISION, self._on_decision, qos.DECISION)
@@ -84,7 +85,11 @@ class StackMonitor(Node):
         return self.episodes[episode]
 
     def _on_episode(self, msg: String) -> None:
-        event = json.loads(msg.data)
+        try:
+            event = parse_episode_event(msg)
+        except MessageError:
+            self.malformed += 1
+            return
         rec = self.record(int(event["episode"]))
         if event["event"] == "start":
             rec.seed, rec.mu = event.get("seed"), event.get("mu")
@@ -92,16 +97,25 @@ class StackMonitor(Node):
             rec.end = event
 
     def _on_decision(self, msg: String) -> None:
-        d = json.loads(msg.data)
+        try:
+            d = parse_json(msg, "decision")
+            episode, decision = int(d["episode"]), int(d["decision"])
+        except (MessageError, KeyError, TypeError, ValueError):
+            self.malformed += 1
+            return
         self.decision_count += 1
         if self.keep_decisions:
             self.decisions.append((time.monotonic(), d))
-        rec = self.record(int(d["episode"]))
-        rec.chosen[int(d["decision"])] = str(d["chosen"])
-        rec.sources[str(d["source"])] += 1
+        rec = self.record(episode)
+        rec.chosen[decision] = str(d.get("chosen"))
+        rec.sources[str(d.get("source"))] += 1
 
     def _on_policies(self, msg: String) -> None:
-        self.policies = json.loads(msg.data)
+        try:
+            self.policies = parse_json(msg, "policies")
+        except MessageError:
+            self.malformed += 1
+            return
         self.policy_history.append((time.monotonic(), self.policies))
 
     def _on_diagnostics(self, msg: DiagnosticArray) -> None:

@@ -12,8 +12,11 @@ from rclpy.qos import (
 )
 
 # Offered by a policy node's action publisher; the planner requests a longer lease (offered must
-# not exceed requested), and the requested lease is what sets the detection time after SIGKILL.
-POLICY_LIVELINESS_OFFERED_S = 0.5
+# not exceed requested), and the requested lease is what sets the detection time after SIGKILL
+# (measured: the requested lease, to the millisecond). rmw_fastrtps announces liveliness every
+# 2/3 of the offered lease, so a short offer leaves several announcements per requested lease:
+# a starved machine must lose all of them to drop a live policy.
+POLICY_LIVELINESS_OFFERED_S = 0.25
 POLICY_LIVELINESS_REQUESTED_S = 0.75
 
 

@@ -9,12 +9,13 @@ deadline, graph polling) that must not follow sim time.
 
 from __future__ import annotations
 
+import functools
 import signal
 import sys
 import traceback
 from collections.abc import Callable, Sequence
 from types import FrameType
-from typing import Any, Protocol
+from typing import Any, Protocol, TypeVar
 
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
@@ -66,9 +67,30 @@ def declare(node: Node, name: str, default: Any, descriptor: ParameterDescriptor
     except (InvalidParameterValueException, ParameterException) as exc:
         raise ParameterError(f"parameter '{name}': {exc}") from None
     if choices is not None and value not in choices:
-        raise ParameterError(f"parameter '{name}' = {value!r}: must be one of "
-                               f"{', '.join(choices)}")
+        shown = ", ".join(c for c in choices if c) + (" (or empty)" if "" in choices else "")
+        raise ParameterError(f"parameter '{name}' = {value!r}: must be one of {shown}")
     return value
+
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+
+def guarded(node: Node, callback: F) -> F:
+    """``callback`` with any exception logged (with its traceback) instead of raised: an
+    exception escaping a callback into EventsExecutor can take the process down (its error path
+    crashed on a QoS event callback here), and one bad message must never stop a node."""
+
+    @functools.wraps(callback)
+    def run(*args: Any) -> Any:
+        try:
+            return callback(*args)
+        except Exception:
+            if node.context.ok():
+                node.get_logger().error(f"error in {getattr(callback, '__name__', 'callback')}:"
+                                        f"\n{traceback.format_exc()}")
+            return None
+
+    return run  # type: ignore[return-value]
 
 
 class LoopNode(Protocol):

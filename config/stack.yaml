@@ -1,0 +1,40 @@
+# Parameters of every node of the stack, in the ROS 2 params-file format. Used by
+# `contingency-stack` (which starts one policy_node per section holding a `checkpoint`) and by
+# launch/contingency.launch.py. Later entries win: the node sections override `/**`.
+# docs/runtime.md describes each parameter.
+/**:
+  ros__parameters:
+    use_sim_time: true          # every node follows the sim's /clock
+    scenario: ""                # scenario YAML; empty = the packaged left turn
+
+sim_node:
+  ros__parameters:
+    use_sim_time: false         # the sim is the clock: it stamps from its own simulated time
+    mode: lockstep              # lockstep | realtime
+    seed: 0                     # run seed S: episode k = episode_initial_state(sim, S, k)
+    episodes: 0                 # 0 = forever
+    p_aggressive: 0.5           # evaluation distribution of each target's behaviour
+    command_timeout_s: 1.0      # wall s without a command before the sim's fallback applies
+    realtime_rate_hz: 0.0       # 0 = 1 / decision_dt_s (2 Hz): sim time at wall speed
+    marker_period_s: 0.2        # wall s between /sim/markers
+    clock_max_rate_hz: 50.0     # most /clock per wall second (lockstep runs far faster)
+    autostart: true             # false: wait for /sim/start (std_srvs/Trigger)
+
+policy_pi_star:
+  ros__parameters:
+    policy_name: pi_star
+    role: optimal
+    checkpoint: models/pi_star
+
+policy_pi1:
+  ros__parameters:
+    policy_name: pi1
+    role: contingency
+    checkpoint: models/pi1_rbinit
+
+planner_node:
+  ros__parameters:
+    action_deadline_s: 0.05     # wall s to wait for the chosen policy node's action
+    graph_poll_period_s: 0.25   # wall s between looks for policies arriving or leaving
+    samples: 0                  # M; 0 = the scenario's planner.samples (200)
+    episode_event_wait_s: 0.5
