@@ -124,7 +124,10 @@ def test_sigkill_pi1_then_start_another_with_other_weights(stack: Stack) -> None
     stack.start_policy("policy_pi1b", "pi1", "pi1_other", "contingency")
     stack.wait_usable(["pi_star", "pi1"])
     new = _digest_of(stack.models, "pi1_other")
-    assert stack.digest("pi1") == new != _digest_of(stack.models, "pi1_rbinit")
+    assert new != _digest_of(stack.models, "pi1_rbinit")
+    # The planner's latched policy list may still be in flight: wait for it, with a deadline.
+    assert stack.probe.wait(lambda: stack.digest("pi1") == new, 10.0, stack.check), \
+        (stack.digest("pi1"), new)
     ds = stack.decisions(5, time.monotonic())
     assert all({p["name"]: p["weights_sha256"] for p in d["policies"]}["pi1"] == new
                for d in ds)
