@@ -112,3 +112,34 @@ class GapAcceptancePolicy:
         go = safe.all(axis=1) | (s >= self._enter_s)
         wait = _brake_to_stop_before(s, v, self._enter_s - 0.5, self._accels, self._dt)
         return np.where(go, self._go, wait).astype(np.int64)
+
+
+class SafeFallbackPolicy:
+    """The documented safe behaviour used when no trusted command exists: by the planner node
+    when no policy is usable, by the sim node when no command arrives in time.
+
+    If the ego can still stop before the conflict zone (position plus braking distance at the
+    hardest deceleration before ``zone_enter_s_m``) it brakes to stand still before it (as
+    ``StopBeforeConflictPolicy``); otherwise it is committed and clears the zone at full
+    acceleration, since standing in the oncoming lane is the one unsafe place. It never succeeds
+    on its own and never stops inside the zone. Reads only the ego's progress and speed."""
+
+    def __init__(self, sim: Simulator) -> None:
+        o = sim.scenario.observation
+        self._progress_scale_m = o.ego_progress_scale_m
+        self._speed_scale_mps = o.speed_scale_mps
+        self._conflict_s_m = sim.path.conflict_s_m
+        self._zone_enter_s_m = sim.table.zone_enter_s_m
+        self._hardest_mps2 = float(sim.accelerations_mps2.min())
+        self._go = int(np.argmax(sim.accelerations_mps2))
+        self._stop = StopBeforeConflictPolicy(sim)
+
+    def committed(self, obs: NDArray[np.float32]) -> NDArray[np.bool_]:
+        """[B] the ego can no longer stop before the conflict zone."""
+        s = obs[:, 0].astype(np.float64) * self._progress_scale_m + self._conflict_s_m
+        v = obs[:, 1].astype(np.float64) * self._speed_scale_mps
+        braking_m = v ** 2 / (2.0 * -self._hardest_mps2)
+        return s + braking_m >= self._zone_enter_s_m
+
+    def __call__(self, obs: NDArray[np.float32]) -> NDArray[np.int64]:
+        return np.where(self.committed(obs), self._go, self._stop(obs)).astype(np.int64)

@@ -54,10 +54,10 @@ from contingency_ros.ros.convert import (
     parse_weights,
 )
 from contingency_ros.ros.diagnostics import ERROR, OK, WARN, Diagnostics
-from contingency_ros.ros.fallback import SafeFallbackPolicy
 from contingency_ros.ros.runtime import ParameterError, declare, describe, guarded
 from contingency_ros.ros.topics import Label
 from contingency_ros.scenario import ScenarioError, load_scenario
+from contingency_ros.scripted import SafeFallbackPolicy
 from contingency_ros.simulator import Simulator
 
 if TYPE_CHECKING:

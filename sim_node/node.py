@@ -45,10 +45,10 @@ from contingency_ros.ros.convert import (
     time_ns,
 )
 from contingency_ros.ros.diagnostics import OK, WARN, Diagnostics
-from contingency_ros.ros.fallback import SafeFallbackPolicy
 from contingency_ros.ros.runtime import ParameterError, declare, describe, guarded
 from contingency_ros.ros.topics import Label
 from contingency_ros.scenario import ScenarioError, load_scenario
+from contingency_ros.scripted import SafeFallbackPolicy
 from contingency_ros.simulator import SimState, Simulator
 
 MODES = ("lockstep", "realtime")

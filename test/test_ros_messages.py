@@ -35,10 +35,10 @@ from contingency_ros.ros.convert import (
     parse_weights,
     weights_msg,
 )
-from contingency_ros.ros.fallback import SafeFallbackPolicy
 from contingency_ros.ros.processes import ros_value
 from contingency_ros.ros.testing import write_checkpoints
 from contingency_ros.ros.topics import Label, LabelError
+from contingency_ros.scripted import SafeFallbackPolicy
 from contingency_ros.simulator import Simulator
 
 REPO = Path(__file__).resolve().parents[1]
