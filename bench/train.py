@@ -68,7 +68,8 @@ def shipped_training_time() -> str:
     if not meta.exists():
         return "no shipped models"
     t = json.loads(meta.read_text())["training"]
-    return f"{t.get('wall_s', t.get('elapsed_s', '?'))} s for all three policies (models/pi_star.json)"
+    wall = t.get("wall_s", t.get("elapsed_s", "?"))
+    return f"{wall} s for all three policies (models/pi_star.json)"
 
 
 def main(argv: Sequence[str] | None = None) -> int:

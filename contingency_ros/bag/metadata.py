@@ -16,7 +16,14 @@ from typing import Any
 
 import yaml
 
-from .qos import QosProfile, emit_block, parse_qos_yaml, profile_dict
+from .qos import (
+    QosProfile,
+    emit_block,
+    load_yaml,
+    parse_qos_list,
+    parse_qos_yaml,
+    profile_dict,
+)
 
 METADATA_NAME = "rosbag2"
 METADATA_KEY = "serialized_metadata"
@@ -82,7 +89,7 @@ def parse_metadata_yaml(text: str) -> BagMetadata:
     """A ``serialized_metadata`` text back into ``BagMetadata``; ``ValueError`` if it is not
     one. Accepts the ``metadata.yaml`` form with its ``rosbag2_bagfile_information`` root."""
     try:
-        data = yaml.safe_load(text)
+        data = load_yaml(text)
     except yaml.YAMLError as exc:
         raise ValueError(f"rosbag2 metadata is not YAML: {exc}") from None
     if isinstance(data, dict) and "rosbag2_bagfile_information" in data:
@@ -96,7 +103,7 @@ def parse_metadata_yaml(text: str) -> BagMetadata:
             tm = item["topic_metadata"]
             qos = tm.get("offered_qos_profiles", [])
             profiles = (parse_qos_yaml(qos) if isinstance(qos, str)
-                        else parse_qos_yaml(yaml.safe_dump(qos)) if qos else [])
+                        else parse_qos_list(qos))
             topics.append(TopicRecord(
                 name=str(tm["name"]), type=str(tm["type"]),
                 message_count=int(item["message_count"]),

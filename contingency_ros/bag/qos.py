@@ -16,6 +16,14 @@ from typing import Any
 
 import yaml
 
+# libyaml's parser where PyYAML has it: the pure-Python one takes ~15 ms for one QoS list.
+_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+
+
+def load_yaml(text: str) -> Any:
+    """``yaml.safe_load``, with libyaml when available."""
+    return yaml.load(text, Loader=_LOADER)
+
 INFINITE_NS = 9_223_372_036_854_775_807     # RMW_DURATION_INFINITE as nanoseconds
 NS_PER_S = 1_000_000_000
 
@@ -95,7 +103,7 @@ def emit_block(value: Any, indent: int = 0) -> list[str]:
             return [pad + "{}"]
         lines: list[str] = []
         for k, v in value.items():
-            if isinstance(v, dict) and v or isinstance(v, list) and v:
+            if isinstance(v, (dict, list)) and v:
                 lines.append(f"{pad}{scalar(k)}:")
                 lines += emit_block(v, indent + 2)
             elif v is None:
@@ -153,9 +161,14 @@ def parse_qos_yaml(text: str) -> list[QosProfile]:
     if not text.strip():
         return []
     try:
-        items = yaml.safe_load(text)
+        items = load_yaml(text)
     except yaml.YAMLError as exc:
         raise ValueError(f"offered_qos_profiles is not YAML: {exc}") from None
+    return parse_qos_list(items)
+
+
+def parse_qos_list(items: Any) -> list[QosProfile]:
+    """The profiles of an already parsed ``offered_qos_profiles`` list (``None``: none)."""
     if items is None:
         return []
     if not isinstance(items, list) or not all(isinstance(i, dict) for i in items):
