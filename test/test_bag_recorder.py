@@ -109,8 +109,11 @@ PUBLISHER = textwrap.dedent(r"""
     for t in wanted:
         if t in warmup:
             pubs[t].publish(warmup[t])
+    # The latched description must have reached the recorder too before episode 0 starts,
+    # or (under load) it may land in a later episode's file only.
+    acked = set(warmup) | {"/policy/pi_star/description"}
     for t in wanted:          # each ack can take a heartbeat period (3 s): all in parallel
-        if t in warmup and not pubs[t].wait_for_all_acked(Duration(seconds=20)):
+        if t in acked and not pubs[t].wait_for_all_acked(Duration(seconds=20)):
             sys.exit("warm-up never acknowledged on " + t)
     print("subscribed", flush=True)
 
