@@ -54,9 +54,13 @@ from contingency_ros.ros.convert import (
     parse_weights,
 )
 from contingency_ros.ros.diagnostics import ERROR, OK, WARN, Diagnostics
-from contingency_ros.ros.runtime import ParameterError, declare, describe, guarded
+from contingency_ros.ros.runtime import (
+    declare,
+    describe,
+    guarded,
+    scenario_parameter,
+)
 from contingency_ros.ros.topics import Label
-from contingency_ros.scenario import ScenarioError, load_scenario
 from contingency_ros.scripted import SafeFallbackPolicy
 from contingency_ros.simulator import Simulator
 
@@ -151,10 +155,7 @@ class PlannerNode(Node):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("planner_node", **kwargs)
         self._declare_parameters()
-        try:
-            self.scenario = load_scenario(self.scenario_path or None)
-        except ScenarioError as exc:
-            raise ParameterError(f"parameter 'scenario': {exc}") from None
+        self.scenario = scenario_parameter(self.scenario_path)
         self.sim = Simulator(self.scenario)
         self.codec = SceneCodec(self.scenario.targets.count, self.scenario.ego.max_speed_mps)
         self.fallback = SafeFallbackPolicy(self.sim)

@@ -35,9 +35,15 @@ from contingency_ros.ros.convert import (
     weights_msg,
 )
 from contingency_ros.ros.diagnostics import OK, Diagnostics
-from contingency_ros.ros.runtime import ParameterError, declare, describe, guarded
+from contingency_ros.ros.runtime import (
+    ParameterError,
+    declare,
+    describe,
+    guarded,
+    scenario_parameter,
+)
 from contingency_ros.ros.topics import Label
-from contingency_ros.scenario import Scenario, ScenarioError, load_scenario
+from contingency_ros.scenario import Scenario
 
 if TYPE_CHECKING:
     from contingency_ros.checkpoint import PolicyCheckpoint
@@ -85,10 +91,7 @@ class PolicyNode(Node):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("policy_node", **kwargs)
         self._declare_parameters()
-        try:
-            self.scenario = load_scenario(self.scenario_path or None)
-        except ScenarioError as exc:
-            raise ParameterError(f"parameter 'scenario': {exc}") from None
+        self.scenario = scenario_parameter(self.scenario_path)
         self.obs_size = self.scenario.observation.size
         self.n_actions = len(self.scenario.ego.accelerations_mps2)
         from contingency_ros.checkpoint import CheckpointError

@@ -45,9 +45,13 @@ from contingency_ros.ros.convert import (
     time_ns,
 )
 from contingency_ros.ros.diagnostics import OK, WARN, Diagnostics
-from contingency_ros.ros.runtime import ParameterError, declare, describe, guarded
+from contingency_ros.ros.runtime import (
+    declare,
+    describe,
+    guarded,
+    scenario_parameter,
+)
 from contingency_ros.ros.topics import Label
-from contingency_ros.scenario import ScenarioError, load_scenario
 from contingency_ros.scripted import SafeFallbackPolicy
 from contingency_ros.simulator import SimState, Simulator
 
@@ -60,10 +64,7 @@ class SimNode(Node):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("sim_node", **kwargs)
         self._declare_parameters()
-        try:
-            scenario = load_scenario(self.scenario_path or None)
-        except ScenarioError as exc:
-            raise ParameterError(f"parameter 'scenario': {exc}") from None
+        scenario = scenario_parameter(self.scenario_path)
         self.sim = Simulator(scenario)
         self.dt_ns = round(scenario.timing.decision_dt_s * 1e9)
         self.period_s = 1.0 / (self.realtime_rate_hz or 1.0 / scenario.timing.decision_dt_s)

@@ -29,11 +29,20 @@ from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
+from ..scenario import Scenario, ScenarioError, load_scenario
 from .runtime_env import prepare_environment
 
 
 class ParameterError(ValueError):
     """A parameter given at start-up is invalid; the text says which, the value and why."""
+
+
+def scenario_parameter(path: str) -> Scenario:
+    """The scenario named by a node's ``scenario`` parameter ('' = the packaged one)."""
+    try:
+        return load_scenario(path or None)
+    except ScenarioError as exc:
+        raise ParameterError(f"parameter 'scenario': {exc}") from None
 
 
 def describe(text: str, *, read_only: bool = False,
