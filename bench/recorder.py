@@ -22,7 +22,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import signal
 import subprocess
 import sys
 import tempfile
@@ -35,6 +34,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from contingency_ros.bag.reader import iter_messages  # noqa: E402
+from contingency_ros.ros.processes import stop_popen  # noqa: E402
 
 TARGET_MSGS_PER_S = 5000
 TICKS = os.sysconf("SC_CLK_TCK")
@@ -104,14 +104,7 @@ def cpu_s(pid: int) -> float | None:
 
 
 def stop(p: subprocess.Popen[bytes], deadline_s: float = 20.0) -> int:
-    if p.poll() is None:
-        p.send_signal(signal.SIGINT)
-        try:
-            p.wait(timeout=deadline_s)
-        except subprocess.TimeoutExpired:
-            p.kill()
-            p.wait()
-    return p.returncode
+    return stop_popen(p, deadline_s)
 
 
 def _idle_cpu(pid: int, quiet_s: float = 0.5, deadline_s: float = 30.0) -> float:

@@ -27,6 +27,7 @@ from rosbags.highlevel import AnyReader
 from contingency_ros.bag.errors import BagError
 from contingency_ros.bag.reader import Scanner, inspect, iter_messages
 from contingency_ros.bag.recover import recover
+from contingency_ros.ros.processes import stop_popen
 
 REPO = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.slow
@@ -193,15 +194,7 @@ class Procs:
         return (self.tmp / f"{name}.log").read_text(errors="replace")
 
     def stop(self, name: str, deadline_s: float = 15.0) -> int:
-        p = self.procs[name]
-        if p.poll() is None:
-            p.send_signal(signal.SIGINT)
-            try:
-                p.wait(timeout=deadline_s)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
-        return p.returncode
+        return stop_popen(self.procs[name], deadline_s)
 
     def finish(self, name: str, deadline_s: float = 15.0) -> int:
         """Wait for a process that was told to go; stop it if it does not."""

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import itertools
 
+import builders
 import numpy as np
 import pytest
 
@@ -25,18 +26,8 @@ def sim() -> Simulator:
 def make_state(ego_s: float, ego_v: float, d: list[float], behaviour: list[int],
                v: float = 9.0) -> SimState:
     """One environment; every target at speed ``v`` equal to its desired speed."""
-    n = len(d)
     assert sorted(d) == list(d), "targets are ordered front to back"
-    return SimState(
-        ego_s_m=np.array([ego_s], dtype=np.float64),
-        ego_v_mps=np.array([ego_v], dtype=np.float64),
-        target_d_m=np.array([d], dtype=np.float64),
-        target_v_mps=np.full((1, n), v, dtype=np.float64),
-        target_desired_v_mps=np.full((1, n), v, dtype=np.float64),
-        behaviour=np.array([behaviour], dtype=np.int8),
-        decision_index=np.zeros(1, dtype=np.int64),
-        score=np.zeros(1),
-    )
+    return builders.make_state(ego_s, ego_v, d, behaviour, v)
 
 
 # Target 0 in the yield range, targets 1.. far beyond it (not reacting within one decision).

@@ -9,6 +9,7 @@ from collections.abc import Sequence
 
 import numpy as np
 import pytest
+from builders import make_state
 from numpy.typing import NDArray
 
 from contingency_ros.belief import Belief, sample_configurations
@@ -44,19 +45,6 @@ class CountingPolicy:
         return self.inner(obs)
 
 
-def make_state(ego_s: float, ego_v: float, d: Sequence[float], behaviour: Sequence[int],
-               v: float = 9.0) -> SimState:
-    n = len(d)
-    return SimState(
-        ego_s_m=np.array([ego_s], dtype=np.float64),
-        ego_v_mps=np.array([ego_v], dtype=np.float64),
-        target_d_m=np.array([d], dtype=np.float64),
-        target_v_mps=np.full((1, n), v, dtype=np.float64),
-        target_desired_v_mps=np.full((1, n), v, dtype=np.float64),
-        behaviour=np.array([behaviour], dtype=np.int8),
-        decision_index=np.zeros(1, dtype=np.int64),
-        score=np.zeros(1),
-    )
 
 
 def danger_state() -> SimState:

@@ -27,10 +27,11 @@ DEFAULT_MODELS = Path(__file__).resolve().parents[2] / "models"
 def load_policies(sim: Simulator, models: Path | None) -> tuple[list[Policy], str]:
     """pi* and pi1 (with replay-buffer init.) from ``models``; scripted stand-ins if absent."""
     if models is not None and (models / "pi_star.safetensors").exists():
-        from ..checkpoint import load_policy
-        return ([load_policy(models / "pi_star.safetensors", sim.scenario),
-                 load_policy(models / "pi1_rbinit.safetensors", sim.scenario)],
-                f"trained policies from {models}")
+        from ..evaluation import HCONTROL_POLICIES
+        from ..evaluation import load_policies as load_checkpoints
+        names = HCONTROL_POLICIES["hcontrol_rbinit"]
+        loaded = load_checkpoints(sim.scenario, models, names)
+        return [loaded[n] for n in names], f"trained policies from {models}"
     from ..scripted import GapAcceptancePolicy
     return ([GapAcceptancePolicy(sim, 0.0), GapAcceptancePolicy(sim, 1.0)],
             "scripted gap-acceptance policies (no trained models found)")

@@ -114,6 +114,18 @@ def node_process(executable: str, node_name: str, log_dir: Path,
     return NodeProcess(node_name, argv, log_dir / f"{node_name}.log")
 
 
+def stop_popen(p: subprocess.Popen[bytes], deadline_s: float = 10.0) -> int:
+    """SIGINT one process, SIGKILL it if still running after ``deadline_s``; its exit code."""
+    if p.poll() is None:
+        p.send_signal(signal.SIGINT)
+        try:
+            p.wait(timeout=deadline_s)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+    return p.returncode
+
+
 def stop_processes(procs: Iterable[NodeProcess], deadline_s: float = 10.0) -> dict[str, int]:
     """SIGINT every running process, wait up to ``deadline_s`` for all, SIGKILL the rest.
     Returns each process's exit code (negative: killed by that signal)."""
