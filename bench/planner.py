@@ -4,17 +4,22 @@ Two policies (64x64 MLP Q-networks, random weights unless --models names trained
 out from realistic mid-episode states: scenarios with mixed behaviours advanced by a gap-acceptance
 driver for 1-8 decisions, with the belief updated along the way.
 
-* ``decide M=200``: the full decision of the product path (belief sampling, rollouts, argmin).
-  With N = 8 targets the support has at most 256 members, so it is often enumerated exactly.
-* ``rollouts M=...``: the batched rollout engine on exactly M configurations per policy (drawn
-  from the belief's support with replacement when the support is smaller), to show how the
-  cost grows with M.
+* ``decide M=...``: the full decision of the product path (belief sampling, rollouts, argmin)
+  with the planner's sample count set to M. With N = 8 targets the support has at most 256
+  members, so from M = 256 on it is enumerated exactly and M no longer changes the work.
+* ``rollouts M=...``: the rollout engine handed exactly M configurations (drawn from the
+  belief with replacement), to show how the cost grows with M. The product engine merges the
+  duplicates (their weights add) and shares the steps of rollouts that have not yet diverged;
+  ``plain`` rolls every configuration out on its own, duplicates included, as the first
+  engine did: the same estimates, for comparison.
+* ``decide M=10000 N=14``: 14 targets, so the support (up to 16,384 members) exceeds M and the
+  planner rolls out 10,000 distinct configurations.
 * ``loop baseline``: Algorithm 2 as written: for each policy, for each sampled mu, simulate one
   environment step by step, calling the policy on one observation at a time. Same states, same
   configurations as ``decide``, on a subset of the states (it is slow).
 
-Prints a table, then one JSON line with p50_ms_m200, p99_ms_m200, p99_ms_m10000,
-speedup_vs_loop_m200.
+Prints a table, then one JSON line with p50_ms_m200, p99_ms_m200 (decide M=200), p99_ms_m10000
+(the engine on exactly 10,000 configurations), speedup_vs_loop_m200, and the other rows' p99.
 """
 
 from __future__ import annotations
@@ -101,7 +106,7 @@ def percentiles(ts: list[float]) -> tuple[float, float, float]:
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--decisions", type=int, default=200, help="states timed per M (>= 200)")
-    ap.add_argument("--loop-states", type=int, default=20,
+    ap.add_argument("--loop-states", type=int, default=40,
                     help="states on which the slow loop baseline runs")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--models", default=None,
@@ -122,28 +127,59 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     planner = ContingencyPlanner(sim, samples=200)
     planner.decide(*states[0], policies, rng)   # compile / warm up
-    times, sizes, steps = [], [], []
-    for state, belief in tqdm(states, desc="decide M=200", leave=False):
-        d = planner.decide(state, belief, policies, rng)
+    decide: dict[int, tuple[float, float, float]] = {}
+    for m in (200, 1000, 10000):
+        planner = ContingencyPlanner(sim, samples=m)
+        times, sizes, steps, enumerated = [], [], [], []
+        for state, belief in tqdm(states, desc=f"decide M={m}", leave=False):
+            d = planner.decide(state, belief, policies, rng)
+            times.append(d.compute_time_s)
+            sizes.append(d.configurations)
+            steps.append(d.rollout_decisions)
+            enumerated.append(d.enumerated)
+        decide[m] = percentiles(times)
+        rows.append((f"decide M={m}", *decide[m],
+                     f"mean {np.mean(sizes):.0f} configs ({np.mean(enumerated):.0%} enumerated),"
+                     f" {np.mean(steps):.1f} decisions deep"))
+
+    # The engine on exactly M configurations, drawn from the belief with replacement: shared
+    # (the product path: duplicates merged, shared steps) and every rollout on its own.
+    engine: dict[tuple[int, bool], tuple[float, float, float]] = {}
+    for share in (True, False):
+        planner = ContingencyPlanner(sim, share=share)
+        for m in (200, 1000, 10000):
+            times, simulated, policy_rows, distinct = [], [], [], []
+            for state, belief in tqdm(states, desc=f"rollouts M={m} share={share}",
+                                      leave=False):
+                mu = _configs_with_replacement(belief, m, rng)
+                w = np.full(m, 1.0 / m)
+                t0 = time.perf_counter()
+                r = planner.rollout(state, mu, w, policies)
+                times.append(time.perf_counter() - t0)
+                simulated.append(r.simulated_rows)
+                policy_rows.append(r.policy_rows)
+                distinct.append(r.configurations.shape[0])
+            engine[m, share] = percentiles(times)
+            rows.append((f"rollouts M={m}" + ("" if share else " plain"), *engine[m, share],
+                         f"{np.mean(distinct):.0f} distinct configs; per decision "
+                         f"{np.mean(simulated):.0f} rows simulated, "
+                         f"{np.mean(policy_rows):.0f} policy rows"))
+
+    # More targets than the support-free case can hold: 14 targets, so at M = 10,000 the
+    # configurations are distinct draws without replacement rather than an enumeration.
+    wide_sim = Simulator(sim.scenario.replace(**{"targets.count": 14}))
+    wide_states = mid_episode_states(wide_sim, max(20, args.decisions // 4), args.seed)
+    wide = ContingencyPlanner(wide_sim, samples=10000)
+    times, sizes = [], []
+    for state, belief in tqdm(wide_states, desc="decide M=10000, 14 targets", leave=False):
+        d = wide.decide(state, belief, policies, rng)
         times.append(d.compute_time_s)
         sizes.append(d.configurations)
-        steps.append(d.rollout_decisions)
-    p50_200, p99_200, mean_200 = percentiles(times)
-    rows.append(("decide M=200", p50_200, p99_200, mean_200,
-                 f"mean {np.mean(sizes):.0f} configs, {np.mean(steps):.1f} decisions deep"))
+    wide_row = percentiles(times)
+    rows.append(("decide M=10000 N=14", *wide_row,
+                 f"{len(wide_states)} states, mean {np.mean(sizes):.0f} distinct configs"))
 
-    engine: dict[int, tuple[float, float, float]] = {}
-    for m in (200, 1000, 10000):
-        times = []
-        for state, belief in tqdm(states, desc=f"rollouts M={m}", leave=False):
-            mu = _configs_with_replacement(belief, m, rng)
-            w = np.full(m, 1.0 / m)
-            t0 = time.perf_counter()
-            planner.collision_rates(state, mu, w, policies)
-            times.append(time.perf_counter() - t0)
-        engine[m] = percentiles(times)
-        rows.append((f"rollouts M={m}", *engine[m], f"{m} configs x 2 policies"))
-
+    planner = ContingencyPlanner(sim, samples=200)
     batched, looped = [], []
     for state, belief in tqdm(states[:args.loop_states], desc="loop baseline", leave=False):
         relevant = state.target_d_m[0] >= sim.table.clear_d_m
@@ -163,17 +199,19 @@ def main(argv: Sequence[str] | None = None) -> int:
                  f"{len(looped)} states; batched on same: mean {bmean:.2f} ms"))
 
     print(f"\nplanner decision time, 2 policies, 1 thread, {len(states)} mid-episode states")
-    print(f"{'case':<22}{'p50 ms':>10}{'p99 ms':>10}{'mean ms':>10}  notes")
+    print(f"{'case':<26}{'p50 ms':>10}{'p99 ms':>10}{'mean ms':>10}  notes")
     for name, p50, p99, mean, note in rows:
-        print(f"{name:<22}{p50:>10.2f}{p99:>10.2f}{mean:>10.2f}  {note}")
+        print(f"{name:<26}{p50:>10.2f}{p99:>10.2f}{mean:>10.2f}  {note}")
     print(f"speed-up of batched over loop at M=200: {speedup:.0f}x "
           f"(targets: p99 <= 3 ms at M=200, <= 50 ms at M=10000, speed-up >= 50x)")
     print(json.dumps({
-        "p50_ms_m200": round(p50_200, 3), "p99_ms_m200": round(p99_200, 3),
-        "p99_ms_m10000": round(engine[10000][1], 3),
+        "p50_ms_m200": round(decide[200][0], 3), "p99_ms_m200": round(decide[200][1], 3),
+        "p99_ms_m10000": round(engine[10000, True][1], 3),
         "speedup_vs_loop_m200": round(speedup, 1),
-        "p99_ms_rollouts_m200": round(engine[200][1], 3),
-        "p99_ms_m1000": round(engine[1000][1], 3),
+        "p99_ms_decide_m1000": round(decide[1000][1], 3),
+        "p99_ms_decide_m10000": round(decide[10000][1], 3),
+        "p99_ms_decide_m10000_n14": round(wide_row[1], 3),
+        "p99_ms_m10000_plain": round(engine[10000, False][1], 3),
     }))
     return 0
 

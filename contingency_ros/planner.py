@@ -7,25 +7,26 @@ mu_i, to the end of the episode or ``horizon_decisions``; C(pi, mu_i) = 1 if it 
     pi_chosen = argmin_pi  sum_i w_i C(pi, mu_i)         (ties go to the first policy, pi*)
 
 with w_i = 1/M for sampled configurations, or the exact probabilities when the support is
-enumerated. All P x M rollouts advance together: one ``Simulator.step`` over the whole batch and
-one call of each policy on its M observations per decision, never a Python loop over rollouts.
-A rollout stops counting once its ego is past the conflict zone (nothing can hit it any more).
+enumerated. All P x M rollouts advance together (``rollouts.py``): one compiled step over the
+whole batch and one call of each policy on its distinct observations per decision, never a
+Python loop over rollouts. A rollout stops counting once its ego is past the conflict zone
+(nothing can hit it any more).
 """
 
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
 from .belief import Belief, sample_configurations
+from .rollouts import Policy, RolloutResult, rollout
 from .simulator import SimState, Simulator
 
-Policy = Callable[[NDArray[np.float32]], NDArray[np.integer]]
-"""A policy maps a batch of observations [B, obs] to action indices [B]."""
+__all__ = ["ContingencyPlanner", "PlannerDecision", "Policy"]
 
 
 @dataclass(frozen=True)
@@ -43,9 +44,10 @@ class ContingencyPlanner:
     """Chooses, at each decision, the policy with the lowest estimated collision rate."""
 
     def __init__(self, sim: Simulator, samples: int | None = None,
-                 horizon_decisions: int | None = None) -> None:
+                 horizon_decisions: int | None = None, share: bool = True) -> None:
         cfg = sim.scenario.planner
         self.sim = sim
+        self.share = share      # False: no shared work between rollouts (same estimates)
         self.samples = cfg.samples if samples is None else samples
         self.horizon_decisions = cfg.horizon_decisions if horizon_decisions is None \
             else horizon_decisions
@@ -57,34 +59,16 @@ class ContingencyPlanner:
     def collision_rates(self, state: SimState, mu: NDArray[np.int8],
                         weights: NDArray[np.float64], policies: Sequence[Policy],
                         ) -> tuple[NDArray[np.float64], int]:
-        """Weighted collision rate [P] of each policy over configurations ``mu`` [S, N]."""
-        sim = self.sim
-        n_pol, n_cfg = len(policies), mu.shape[0]
-        batch = state.repeat(n_pol * n_cfg)
-        batch.behaviour[:] = np.tile(mu, (n_pol, 1))
-        rows = np.arange(n_pol * n_cfg)          # rollout id of each row still in the batch
-        collided = np.zeros(n_pol * n_cfg, dtype=bool)
-        steps = 0
-        while steps < self.horizon_decisions and rows.size:
-            obs = sim.observation(batch)
-            # Rows stay sorted by rollout id, so each policy owns one contiguous segment.
-            bounds = np.searchsorted(rows, np.arange(n_pol + 1) * n_cfg)
-            actions = np.empty(rows.size, dtype=np.int64)
-            for p, policy in enumerate(policies):
-                lo, hi = int(bounds[p]), int(bounds[p + 1])
-                if hi > lo:
-                    actions[lo:hi] = policy(obs[lo:hi])
-            out = sim.step(batch, actions)
-            collided[rows[out.collided]] = True
-            keep = ~(out.terminated | out.truncated | sim.passed_intersection(batch))
-            if not keep.all():
-                # Finished rollouts leave the batch: the rest step on fewer rows.
-                batch = batch.take(keep)
-                rows = rows[keep]
-            steps += 1
-        per_policy = collided.reshape(n_pol, n_cfg).astype(np.float64)
-        # Clipped: a weighted mean of 0/1 outcomes, without float round-off past 1.
-        return np.clip(per_policy @ weights / weights.sum(), 0.0, 1.0), steps
+        """Weighted collision rate [P] of each policy over configurations ``mu`` [S, N], and
+        the number of decisions simulated (the longest rollout)."""
+        result = self.rollout(state, mu, weights, policies)
+        return result.collision_rates(), result.decisions
+
+    def rollout(self, state: SimState, mu: NDArray[np.int8], weights: NDArray[np.float64],
+                policies: Sequence[Policy]) -> RolloutResult:
+        """The rollouts behind ``collision_rates``, with the engine's counters."""
+        return rollout(self.sim, state, mu, weights, policies, self.horizon_decisions,
+                       share=self.share)
 
     def decide(self, state: SimState, belief: Belief, policies: Sequence[Policy],
                rng: np.random.Generator) -> PlannerDecision:

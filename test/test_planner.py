@@ -209,7 +209,7 @@ def test_rollouts_do_not_mutate_the_state(sim: Simulator) -> None:
 
 def test_policies_are_called_once_per_rollout_step(sim: Simulator) -> None:
     samples = 64
-    planner = ContingencyPlanner(sim, samples=samples)
+    planner = ContingencyPlanner(sim, samples=samples, share=False)
     go = CountingPolicy(go_policy(sim))
     stop = CountingPolicy(StopBeforeConflictPolicy(sim))
     decision = planner.decide(mixed_state(sim), Belief.uniform(N), [go, stop],
@@ -224,6 +224,55 @@ def test_policies_are_called_once_per_rollout_step(sim: Simulator) -> None:
     assert go.batches[0] == samples
     assert all(1 <= b <= samples for b in go.batches)
     assert go.batches == sorted(go.batches, reverse=True)
+
+
+def test_shared_rollouts_give_the_same_estimates_with_less_work(sim: Simulator) -> None:
+    """Rollouts that still share a physical state share its simulation and its policy call;
+    the estimates are exactly those of simulating every rollout on its own."""
+    state = mixed_state(sim)
+    mu = all_configurations(N)
+    weights = np.random.default_rng(2).uniform(0.5, 2.0, mu.shape[0])
+    policies: list[Policy] = [go_policy(sim), GapAcceptancePolicy(sim, gap_s=1.0),
+                              StopBeforeConflictPolicy(sim)]
+    plain = ContingencyPlanner(sim, share=False).rollout(state, mu, weights, policies)
+    counting = [CountingPolicy(p) for p in policies]
+    shared = ContingencyPlanner(sim).rollout(state, mu, weights, counting)
+    np.testing.assert_array_equal(shared.collided, plain.collided)
+    np.testing.assert_array_equal(shared.configurations, plain.configurations)
+    assert shared.decisions == plain.decisions
+    assert 0 < plain.collided.mean() < 1, "the test state should make outcomes depend on mu"
+    # Every rollout starts from the same state: one distinct observation per policy.
+    assert all(c.batches[0] == 1 for c in counting)
+    assert all(len(c.batches) <= shared.decisions for c in counting)
+    assert shared.simulated_rows + shared.shared_rows == plain.simulated_rows
+    assert plain.shared_rows == 0
+    assert shared.simulated_rows < plain.simulated_rows / 4
+    assert shared.policy_rows < plain.policy_rows / 4
+
+
+def test_duplicate_configurations_are_merged_with_their_weights(sim: Simulator) -> None:
+    state = mixed_state(sim)
+    rng = np.random.default_rng(4)
+    mu = (rng.random((300, N)) < 0.5).astype(np.int8)
+    mu[:, :3] = 1                                   # force many duplicates
+    weights = rng.uniform(0.1, 1.0, mu.shape[0])
+    policies: list[Policy] = [go_policy(sim), StopBeforeConflictPolicy(sim)]
+    planner = ContingencyPlanner(sim)
+    merged = planner.rollout(state, mu, weights, policies)
+    assert merged.configurations.shape[0] == np.unique(mu, axis=0).shape[0] < 300
+    np.testing.assert_allclose(merged.weights.sum(), weights.sum())
+    expected, _ = brute_force_rates(sim, state, policies, mu, weights, planner.horizon_decisions)
+    np.testing.assert_allclose(merged.collision_rates(), expected, rtol=0, atol=1e-12)
+
+
+def test_a_bad_policy_output_is_refused_by_name(sim: Simulator) -> None:
+    planner = ContingencyPlanner(sim, samples=8)
+    state = mixed_state(sim)
+    with pytest.raises(ValueError, match=r"action indices must be in \[0, 6\)"):
+        planner.decide(state, Belief.uniform(N), [ConstantPolicy(9)], np.random.default_rng(0))
+    with pytest.raises(ValueError, match="integer actions of shape"):
+        planner.decide(state, Belief.uniform(N), [lambda obs: np.zeros(len(obs) + 1, int)],
+                       np.random.default_rng(0))
 
 
 # --------------------------------------------------------------------------- episodes

@@ -11,6 +11,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -28,10 +29,22 @@ def models(tmp_path_factory: pytest.TempPathFactory) -> Path:
         ("pi_star", "optimal", 0), ("pi1_rbinit", "contingency", 1)])
 
 
+_RUNS: list[StackRun] = []
+
+
+@pytest.fixture(autouse=True)
+def _kill_leftovers() -> Iterator[None]:
+    """A failed test leaves nothing running: its stack and the stack's nodes are killed."""
+    yield
+    while _RUNS:
+        _RUNS.pop().kill()
+
+
 class StackRun:
     """``contingency-stack`` as a child process whose output lines are collected as they come."""
 
     def __init__(self, tmp: Path, models: Path, domain: int, *args: str) -> None:
+        _RUNS.append(self)
         env = node_environment(domain, tmp / "logs")
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "contingency_ros.cli.stack", "--models", str(models),
@@ -64,6 +77,18 @@ class StackRun:
         m = re.search(r"nodes \((.*?)\), domain", self.text)
         assert m, self.text
         return {name: int(pid) for name, pid in re.findall(r"(\w+) pid (\d+)", m.group(1))}
+
+    def kill(self) -> None:
+        """SIGKILL the stack's process group and every node's (each runs in its own session)."""
+        groups = [self.proc.pid]
+        if re.search(r"nodes \((.*?)\), domain", self.text):
+            groups += list(self.node_pids().values())
+        for pid in groups:
+            try:
+                os.killpg(pid, signal.SIGKILL)
+            except (ProcessLookupError, PermissionError):
+                pass
+        self.proc.wait()
 
     def finish(self, timeout_s: float) -> int:
         try:

@@ -366,7 +366,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except StackError as exc:
         print(f"contingency-stack: {exc}", file=sys.stderr)
         return 2
-    previous = signal.signal(signal.SIGTERM, _raise_interrupt)
+    # Ctrl-C and SIGTERM both stop the stack cleanly, even when started from a script that
+    # runs it in the background (where SIGINT arrives ignored).
+    previous = {sig: signal.signal(sig, _raise_interrupt) for sig in (signal.SIGTERM,
+                                                                      signal.SIGINT)}
     t0 = time.monotonic()
     records: list[EpisodeRecord] = []
     code = 0
@@ -397,7 +400,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                 print(f"contingency-stack: {exc or 'interrupted'}", file=sys.stderr)
                 code = 1 if isinstance(exc, StackError) else 130
         codes = stack.stop()
-        signal.signal(signal.SIGTERM, previous)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
     killed = [name for name, c in codes.items() if c not in (0, -signal.SIGINT)]
     if killed:
         print(f"contingency-stack: nodes that did not stop cleanly: "
