@@ -7,21 +7,23 @@ import copy
 import numpy as np
 import pytest
 import torch
+from numpy.typing import NDArray
 from torch import nn
 
+from contingency_ros.qnetwork import QNetwork
 from contingency_ros.training.dqn import DQNConfig, DQNLearner, double_dqn_targets
+from contingency_ros.training.mlp import Adam, NumpyMLP, clip_grad_norm
 from contingency_ros.training.replay import ReplayBuffer, Transitions
 
 
-class TableQ(nn.Module):
+class TableQ:
     """Q(o, .) = table[int(o[0])]: a hand-set Q-function over a few discrete observations."""
 
     def __init__(self, table: list[list[float]]) -> None:
-        super().__init__()
-        self.table = nn.Parameter(torch.tensor(table, dtype=torch.float32))
+        self.table = np.asarray(table, dtype=np.float32)
 
-    def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.table[obs[:, 0].long()]
+    def __call__(self, obs: NDArray[np.float32]) -> NDArray[np.float32]:
+        return self.table[obs[:, 0].astype(np.int64)]
 
 
 # Next observations 0, 1, 2. The online argmax (theta) and the target argmax (theta') differ in
@@ -49,33 +51,31 @@ def test_double_dqn_target_uses_online_argmax_and_target_value() -> None:
     y = double_dqn_targets(ONLINE, TARGET, batch([0.5, -1.0, 2.0], [0, 1, 2], [0, 0, 1]), 0.9)
     # row 0: 0.5 + 0.9 * Q'(o0, argmax Q(o0)) = 0.5 + 0.9 * 3; plain DQN would use 10.
     # row 1: -1 + 0.9 * 1; row 2 terminated: no bootstrap.
-    np.testing.assert_allclose(y.numpy(), [3.2, -0.1, 2.0], rtol=1e-6)
-    assert y.shape == (3,)
-    assert not y.requires_grad          # a regression target, no gradient through theta or theta'
+    np.testing.assert_allclose(y, [3.2, -0.1, 2.0], rtol=1e-6)
+    assert y.shape == (3,) and y.dtype == np.float32
 
 
 def test_double_dqn_target_discount_and_termination() -> None:
     b = batch([0.0, 0.0, 1.0, 1.0], [0, 2, 0, 2], [0, 0, 1, 1])
-    np.testing.assert_allclose(double_dqn_targets(ONLINE, TARGET, b, 0.5).numpy(),
+    np.testing.assert_allclose(double_dqn_targets(ONLINE, TARGET, b, 0.5),
                                [1.5, 3.0, 1.0, 1.0], rtol=1e-6)
-    np.testing.assert_allclose(double_dqn_targets(ONLINE, TARGET, b, 1.0).numpy(),
+    np.testing.assert_allclose(double_dqn_targets(ONLINE, TARGET, b, 1.0),
                                [3.0, 6.0, 1.0, 1.0], rtol=1e-6)
     # The roles of the two networks matter: swapped, the target changes.
-    swapped = double_dqn_targets(TARGET, ONLINE, b, 1.0).numpy()
+    swapped = double_dqn_targets(TARGET, ONLINE, b, 1.0)
     np.testing.assert_allclose(swapped, [1.0, 0.0, 1.0, 1.0], rtol=1e-6)
 
 
 def test_double_dqn_target_with_linear_networks() -> None:
-    online, target = nn.Linear(2, 2, bias=False), nn.Linear(2, 2, bias=False)
-    with torch.no_grad():
-        online.weight.copy_(torch.tensor([[1.0, 0.0], [0.0, 1.0]]))     # Q = (o0, o1)
-        target.weight.copy_(torch.tensor([[0.0, 1.0], [1.0, 0.0]]))     # Q' = (o1, o0)
+    online = np.array([[1.0, 0.0], [0.0, 1.0]], np.float32)     # Q = (o0, o1)
+    target = np.array([[0.0, 1.0], [1.0, 0.0]], np.float32)     # Q' = (o1, o0)
     b = Transitions(obs=np.zeros((2, 2), np.float32), action=np.zeros(2, np.int64),
                     reward=np.array([1.0, 1.0], np.float32),
                     next_obs=np.array([[2.0, 5.0], [4.0, 3.0]], np.float32),
                     terminated=np.zeros(2, np.float32))
     # row 0: online argmax 1 -> Q'(., 1) = o0 = 2; row 1: online argmax 0 -> Q'(., 0) = o1 = 3
-    np.testing.assert_allclose(double_dqn_targets(online, target, b, 0.5).numpy(),
+    np.testing.assert_allclose(double_dqn_targets(lambda o: o @ online, lambda o: o @ target,
+                                                  b, 0.5),
                                [1.0 + 0.5 * 2.0, 1.0 + 0.5 * 3.0])
 
 
@@ -157,33 +157,25 @@ def filled_learner(cfg: DQNConfig, seed: int = 0) -> DQNLearner:
     return learner
 
 
-def params(net: nn.Module) -> list[torch.Tensor]:
-    return [p.detach().clone() for p in net.parameters()]
-
-
-def same(a: list[torch.Tensor], b: list[torch.Tensor]) -> bool:
-    return all(torch.equal(x, y) for x, y in zip(a, b, strict=True))
-
-
 def test_target_network_copied_every_n_updates() -> None:
     learner = filled_learner(config(target_update_every=3))
-    initial = params(learner.online)
-    assert same(params(learner.target), initial)       # theta' starts as a copy of theta
+    initial = learner.online.flat.copy()
+    np.testing.assert_array_equal(learner.target.flat, initial)   # theta' starts as theta
     for k in (1, 2):
         learner.update()
         assert learner.updates == k
-        assert not same(params(learner.online), initial)
-        assert same(params(learner.target), initial), f"target copied after {k} updates"
+        assert not np.array_equal(learner.online.flat, initial)
+        np.testing.assert_array_equal(learner.target.flat, initial,
+                                      err_msg=f"target copied after {k} updates")
     learner.update()                                    # 3rd update: hard copy
-    copied = params(learner.online)
-    assert same(params(learner.target), copied)
+    copied = learner.online.flat.copy()
+    np.testing.assert_array_equal(learner.target.flat, copied)
     learner.update()
     learner.update()
-    assert not same(params(learner.online), copied)
-    assert same(params(learner.target), copied)         # frozen until update 6
+    assert not np.array_equal(learner.online.flat, copied)
+    np.testing.assert_array_equal(learner.target.flat, copied)   # frozen until update 6
     learner.update()
-    assert same(params(learner.target), params(learner.online))
-    assert all(not p.requires_grad for p in learner.target.parameters())
+    np.testing.assert_array_equal(learner.target.flat, learner.online.flat)
 
 
 def test_update_reduces_the_td_loss_on_its_batch() -> None:
@@ -193,11 +185,9 @@ def test_update_reduces_the_td_loss_on_its_batch() -> None:
         b = learner.buffer.sample(learner.config.batch_size, peek)
         y = double_dqn_targets(learner.online, learner.target, b, learner.config.gamma)
 
-        def loss_on_batch(b: Transitions = b, y: torch.Tensor = y) -> float:
-            with torch.no_grad():
-                q = learner.online(torch.as_tensor(b.obs))
-                q_taken = q[torch.arange(len(b.action)), torch.as_tensor(b.action)]
-                return float(((q_taken - y) ** 2).mean())
+        def loss_on_batch(b: Transitions = b, y: NDArray[np.float32] = y) -> float:
+            q_taken = learner.online(b.obs)[np.arange(len(b.action)), b.action]
+            return float(((q_taken - y) ** 2).mean())
 
         before = loss_on_batch()
         reported = learner.update()
@@ -205,12 +195,81 @@ def test_update_reduces_the_td_loss_on_its_batch() -> None:
         assert loss_on_batch() < before                      # Q moved towards the target
 
 
+def torch_reference_update(net: QNetwork, target: QNetwork, opt: torch.optim.Optimizer,
+                           b: Transitions, gamma: float, max_norm: float) -> float:
+    """The same Double-DQN step written with torch autograd, clip_grad_norm_ and Adam."""
+    next_obs = torch.as_tensor(b.next_obs)
+    with torch.no_grad():
+        a_next = net(next_obs).argmax(dim=1, keepdim=True)
+        y = torch.as_tensor(b.reward) + gamma * (1 - torch.as_tensor(b.terminated).float()) * \
+            target(next_obs).gather(1, a_next).squeeze(1)
+    q = net(torch.as_tensor(b.obs)).gather(1, torch.as_tensor(b.action)[:, None]).squeeze(1)
+    loss = nn.functional.mse_loss(q, y)
+    opt.zero_grad()
+    loss.backward()
+    nn.utils.clip_grad_norm_(net.parameters(), max_norm)
+    opt.step()
+    return float(loss.detach())
+
+
+@pytest.mark.parametrize("max_norm", [10.0, 0.05])        # 0.05: the clip is active
+def test_numpy_update_matches_torch_autograd_and_adam(max_norm: float) -> None:
+    cfg = config(hidden_sizes=(16, 8), target_update_every=2, max_grad_norm=max_norm,
+                 learning_rate=1e-2)
+    learner = filled_learner(cfg, seed=3)
+    net = learner.network()
+    target = learner.network()
+    opt = torch.optim.Adam(net.parameters(), lr=cfg.learning_rate)
+    for k in range(6):
+        b = learner.buffer.sample(cfg.batch_size, copy.deepcopy(learner.rng))
+        expected = torch_reference_update(net, target, opt, b, cfg.gamma, max_norm)
+        got = learner.update()
+        if (k + 1) % cfg.target_update_every == 0:
+            target.load_state_dict(net.state_dict())
+        assert got == pytest.approx(expected, rel=1e-4)
+        for name, value in learner.network().state_dict().items():
+            np.testing.assert_allclose(value.numpy(), net.state_dict()[name].numpy(),
+                                       rtol=1e-4, atol=1e-6, err_msg=f"{name} after {k + 1}")
+
+
+def test_numpy_mlp_round_trips_torch_weights_and_outputs() -> None:
+    torch.manual_seed(0)
+    net = QNetwork(5, 3, (7, 4))
+    mlp = NumpyMLP.from_network(net)
+    obs = np.random.default_rng(0).normal(size=(11, 5)).astype(np.float32)
+    with torch.no_grad():
+        np.testing.assert_allclose(mlp(obs), net(torch.as_tensor(obs)).numpy(), rtol=1e-5,
+                                   atol=1e-6)
+    for name, value in mlp.to_network().state_dict().items():
+        assert torch.equal(value, net.state_dict()[name])
+    with pytest.raises(ValueError, match="layer sizes"):
+        NumpyMLP([5])
+
+
+def test_adam_and_clip_match_torch() -> None:
+    rng = np.random.default_rng(1)
+    p = rng.normal(size=20).astype(np.float32)
+    tp = torch.nn.Parameter(torch.from_numpy(p.copy()))
+    opt = torch.optim.Adam([tp], lr=0.1)
+    adam = Adam(20, lr=0.1)
+    for _ in range(5):
+        g = rng.normal(size=20).astype(np.float32) * 3
+        tp.grad = torch.from_numpy(g.copy())
+        torch_norm = float(nn.utils.clip_grad_norm_([tp], 1.5))
+        assert clip_grad_norm(g, 1.5) == pytest.approx(torch_norm, rel=1e-5)
+        np.testing.assert_allclose(g, tp.grad.numpy(), rtol=1e-5)
+        opt.step()
+        adam.step(p, g)
+        np.testing.assert_allclose(p, tp.detach().numpy(), rtol=1e-5, atol=1e-6)
+
+
 def test_act_epsilon_greedy() -> None:
     learner = filled_learner(config())
     obs = np.random.default_rng(3).normal(size=(500, 4)).astype(np.float32)
     with torch.no_grad():
-        greedy = learner.online(torch.as_tensor(obs)).argmax(dim=1).numpy()
+        greedy = learner.network()(torch.as_tensor(obs)).argmax(dim=1).numpy()
     np.testing.assert_array_equal(learner.act(obs, 0.0), greedy)
+    np.testing.assert_array_equal(learner.greedy_policy()(obs), greedy)
     explored = learner.act(obs, 1.0)
     assert explored.dtype == np.int64
     assert set(np.unique(explored).tolist()) == {0, 1, 2}

@@ -16,7 +16,6 @@ import torch
 from contingency_ros.checkpoint import load_checkpoint, load_policy
 from contingency_ros.cli import train as train_cli
 from contingency_ros.episodes import run_policy, sample_initial_configurations
-from contingency_ros.qnetwork import GreedyQPolicy
 from contingency_ros.scenario import Scenario
 from contingency_ros.simulator import Simulator
 from contingency_ros.training.algorithm1 import (
@@ -66,8 +65,7 @@ def test_short_training_learns_full_throttle_when_traffic_is_never_in_the_way(
                       learning_starts=64, batch_size=32, envs_per_policy=8,
                       updates_per_step=0.5, epsilon_fraction=0.3, gamma=0.95,
                       learning_rate=3e-3, target_update_every=25, hidden_sizes=(64, 64))
-    untrained, _ = mean_score(GreedyQPolicy.from_network(ContingencyTrainer(easy, cfg)
-                                                         .reference.online))
+    untrained, _ = mean_score(ContingencyTrainer(easy, cfg).reference.greedy_policy())
     trainer, _ = run_training(easy, cfg, tmp_path)
     assert [a.spec.name for a in trainer.actors] == ["pi_star"]       # pi* alone
     assert {e.policy for e in trainer.episodes} == {"pi_star"}

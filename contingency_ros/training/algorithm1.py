@@ -302,7 +302,7 @@ class ContingencyTrainer:
                      "environment_steps": actor.steps,
                      "gradient_updates": actor.learner.updates}
             paths.append(save_policy(out_dir / f"{actor.spec.name}.safetensors",
-                                     actor.learner.online, name=actor.spec.name,
+                                     actor.learner.network(), name=actor.spec.name,
                                      role=actor.spec.role, scenario=self.scenario,
                                      training=training, seed=self.config.seed, extra=extra))
         self.write_curves(out_dir / "training_curves.csv")

@@ -8,34 +8,37 @@ network theta'.
 
 from __future__ import annotations
 
-import copy
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 import torch
-from torch import nn
+from numpy.typing import NDArray
 
-from ..qnetwork import QNetwork
+from ..qnetwork import GreedyQPolicy, QNetwork
+from .mlp import Adam, NumpyMLP, clip_grad_norm
 from .replay import ReplayBuffer, Transitions
 
+QFunction = Callable[[NDArray[np.float32]], NDArray[np.float32]]
+"""Observations [B, obs] -> Q-values [B, A]."""
 
-def ddqn_target_from_q(q_next_online: torch.Tensor, q_next_target: torch.Tensor,
-                       reward: torch.Tensor, terminated: torch.Tensor,
-                       gamma: float) -> torch.Tensor:
+
+def ddqn_target_from_q(q_next_online: NDArray[np.float32], q_next_target: NDArray[np.float32],
+                       reward: NDArray[np.floating], terminated: NDArray[np.floating],
+                       gamma: float) -> NDArray[np.float32]:
     """r + gamma (1 - terminated) Q'(o', argmax_a Q(o', a)) from both networks' Q(o', .) [B, A]."""
-    next_action = q_next_online.argmax(dim=1, keepdim=True)                 # [B, 1] from theta
-    next_value = q_next_target.gather(1, next_action).squeeze(1)            # [B] from theta'
-    return reward + gamma * (1.0 - terminated) * next_value
+    next_action = np.argmax(q_next_online, axis=1)                                 # from theta
+    next_value = np.take_along_axis(q_next_target, next_action[:, None], axis=1)[:, 0]  # theta'
+    not_done = 1.0 - np.asarray(terminated, dtype=np.float32)
+    return (np.asarray(reward, dtype=np.float32)
+            + np.float32(gamma) * not_done * next_value).astype(np.float32)
 
 
-def double_dqn_targets(online: nn.Module, target: nn.Module, batch: Transitions,
-                       gamma: float) -> torch.Tensor:
-    """The regression target of ``batch`` [B] (no gradient)."""
-    next_obs = torch.as_tensor(batch.next_obs)
-    with torch.no_grad():
-        return ddqn_target_from_q(online(next_obs), target(next_obs),
-                                  torch.as_tensor(batch.reward),
-                                  torch.as_tensor(batch.terminated), gamma)
+def double_dqn_targets(online: QFunction, target: QFunction, batch: Transitions,
+                       gamma: float) -> NDArray[np.float32]:
+    """The regression target of ``batch`` [B]."""
+    return ddqn_target_from_q(online(batch.next_obs), target(batch.next_obs), batch.reward,
+                              batch.terminated, gamma)
 
 
 @dataclass(frozen=True)
@@ -50,48 +53,57 @@ class DQNConfig:
 
 
 class DQNLearner:
-    """One policy being learned: online and target Q-networks, optimiser, replay memory."""
+    """One policy being learned: online and target Q-networks, optimiser, replay memory.
+
+    The networks start from torch's seeded ``QNetwork`` initialisation and are trained in numpy
+    (``mlp.py``); ``network()`` hands the current weights back as a ``QNetwork``."""
 
     def __init__(self, observation_size: int, n_actions: int, config: DQNConfig,
                  seed: int) -> None:
         self.config = config
         torch.manual_seed(seed)
-        self.online = QNetwork(observation_size, n_actions, config.hidden_sizes)
-        self.target = copy.deepcopy(self.online)
-        self.target.requires_grad_(False)
-        self.optimizer = torch.optim.Adam(self.online.parameters(), lr=config.learning_rate,
-                                          foreach=True)
+        self.online = NumpyMLP.from_network(QNetwork(observation_size, n_actions,
+                                                     config.hidden_sizes))
+        self.target = NumpyMLP(self.online.sizes)
+        self.target.copy_from(self.online)
+        self.n_actions = n_actions
+        self.optimizer = Adam(self.online.flat.size, config.learning_rate)
+        self._grad = np.zeros_like(self.online.flat)
         self.buffer = ReplayBuffer(config.buffer_capacity, observation_size)
         self.updates = 0
         self.rng = np.random.default_rng(seed)
 
+    def network(self) -> QNetwork:
+        """The online network's current weights as a torch ``QNetwork`` (a copy)."""
+        return self.online.to_network()
+
+    def greedy_policy(self) -> GreedyQPolicy:
+        return GreedyQPolicy([(w.copy(), b.copy()) for w, b in self.online.layers])
+
     def act(self, obs: np.ndarray, epsilon: float) -> np.ndarray:
         """epsilon-greedy actions [B] for observations [B, obs]."""
-        with torch.no_grad():
-            greedy = self.online(torch.as_tensor(obs)).argmax(dim=1).numpy()
+        greedy = np.argmax(self.online(obs), axis=1)
         explore = self.rng.random(obs.shape[0]) < epsilon
-        random_a = self.rng.integers(0, self.online.n_actions, obs.shape[0])
+        random_a = self.rng.integers(0, self.n_actions, obs.shape[0])
         return np.where(explore, random_a, greedy).astype(np.int64)
 
     def update(self) -> float:
-        """One gradient step on a sampled minibatch; returns the loss."""
-        batch = self.buffer.sample(self.config.batch_size, self.rng)
-        n = self.config.batch_size
-        # One online pass over [o_t; o_{t+1}]: Q(o_t, .) for the loss, argmax over Q(o_{t+1}, .)
-        # for the Double-DQN target (same result as two passes, half the calls).
-        both = self.online(torch.as_tensor(np.concatenate([batch.obs, batch.next_obs])))
-        q, q_next_online = both[:n], both[n:].detach()                               # [B, A]
-        with torch.no_grad():
-            y = ddqn_target_from_q(q_next_online, self.target(torch.as_tensor(batch.next_obs)),
-                                   torch.as_tensor(batch.reward),
-                                   torch.as_tensor(batch.terminated), self.config.gamma)  # [B]
-        q_taken = q.gather(1, torch.as_tensor(batch.action)[:, None]).squeeze(1)      # [B]
-        loss = nn.functional.mse_loss(q_taken, y)   # the paper's squared TD error
-        self.optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        nn.utils.clip_grad_norm_(self.online.parameters(), self.config.max_grad_norm)
-        self.optimizer.step()
+        """One gradient step on a sampled minibatch; returns the loss (before the step)."""
+        cfg = self.config
+        batch = self.buffer.sample(cfg.batch_size, self.rng)
+        n = cfg.batch_size
+        q, inputs = self.online.forward(batch.obs)                                    # [B, A]
+        y = ddqn_target_from_q(self.online(batch.next_obs), self.target(batch.next_obs),
+                               batch.reward, batch.terminated, cfg.gamma)             # [B]
+        rows = np.arange(n)
+        td = q[rows, batch.action] - y
+        loss = float(np.mean(td * td))       # the paper's squared TD error
+        d_q = np.zeros_like(q)
+        d_q[rows, batch.action] = td * np.float32(2.0 / n)
+        self.online.backward(inputs, d_q, self._grad)
+        clip_grad_norm(self._grad, cfg.max_grad_norm)
+        self.optimizer.step(self.online.flat, self._grad)
         self.updates += 1
-        if self.updates % self.config.target_update_every == 0:
-            self.target.load_state_dict(self.online.state_dict())
-        return float(loss.item())
+        if self.updates % cfg.target_update_every == 0:
+            self.target.copy_from(self.online)
+        return loss
