@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Regenerates every figure of docs/results.md from the shipped models (about 6 minutes here).
+# Regenerates every figure of docs/results.md from the shipped models (about 1.5 minutes here).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup_env.sh

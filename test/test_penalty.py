@@ -104,10 +104,14 @@ class StepRecord:
 def instrumented_run(scenario: Scenario, config: TrainConfig) -> tuple[ContingencyTrainer,
                                                                        list[StepRecord]]:
     """Run a trainer while recording, per batched step, the environment's rewards, the rewards
-    stored in the replay buffer, and each finished episode's ego-speed trajectory."""
+    stored in the replay buffer, and each finished episode's ego-speed trajectory (of the
+    approach only, before the ego passes the intersection, with ``penalty_phase =
+    "approach"``), recomputed here from the simulator's states."""
     torch.manual_seed(0)
     trainer = ContingencyTrainer(scenario, config)
     by_state = {id(a.state): a for a in trainer.actors}
+    approach_only = config.penalty_phase == "approach"
+    exit_s = trainer.sim.table.zone_exit_s_m
     speeds: dict[str, list[list[float]]] = {}
     fresh: dict[str, np.ndarray] = {}
     records: list[StepRecord] = []
@@ -119,12 +123,16 @@ def instrumented_run(scenario: Scenario, config: TrainConfig) -> tuple[Contingen
         if name not in speeds:
             speeds[name] = [[] for _ in range(state.batch_size)]
             fresh[name] = np.ones(state.batch_size, dtype=bool)
+        def keep(e: int) -> bool:
+            return not approach_only or bool(state.ego_s_m[e] < exit_s)
+
         for i in np.flatnonzero(fresh[name]):
-            speeds[name][i] = [float(state.ego_v_mps[i])]         # o_0 of a new episode
+            speeds[name][i] = [float(state.ego_v_mps[i])] if keep(i) else []   # o_0
         fresh[name][:] = False
         out = real_step(state, action, active)
         for e in range(state.batch_size):
-            speeds[name][e].append(float(state.ego_v_mps[e]))
+            if keep(e):
+                speeds[name][e].append(float(state.ego_v_mps[e]))
         ended = np.flatnonzero(out.terminated | out.truncated)
         fresh[name][ended] = True
         records.append(StepRecord(name, out.reward.copy(), ended,
@@ -142,7 +150,13 @@ def instrumented_run(scenario: Scenario, config: TrainConfig) -> tuple[Contingen
             rec.stored_reward = np.asarray(args[2], dtype=np.float32).copy()
             rec.episodes_before = len(trainer.episodes)
             ref = trainer.reference.buffer
-            idx = ref.latest(config.reference_samples)
+            idx = ref.latest(len(ref))
+            if approach_only:
+                progress_s = (ref.obs[idx, 0].astype(np.float64)
+                              * scenario.observation.ego_progress_scale_m
+                              + trainer.sim.path.conflict_s_m)
+                idx = idx[progress_s < exit_s - 1e-4]
+            idx = idx[:config.reference_samples]
             rec.reference_speeds = (ref.obs[idx, 1].astype(np.float64)
                                     * scenario.observation.speed_scale_mps)
             _real(*args)
@@ -152,11 +166,13 @@ def instrumented_run(scenario: Scenario, config: TrainConfig) -> tuple[Contingen
     return trainer, records
 
 
-@pytest.fixture(scope="module")
-def tiny_run(scenario: Scenario) -> tuple[ContingencyTrainer, list[StepRecord]]:
+@pytest.fixture(scope="module", params=["approach", "episode"])
+def tiny_run(scenario: Scenario, request: pytest.FixtureRequest,
+             ) -> tuple[ContingencyTrainer, list[StepRecord]]:
     cfg = TrainConfig(seed=3, total_steps=400, contingency_steps=400, buffer_capacity=200,
                       learning_starts=64, batch_size=32, envs_per_policy=4,
-                      target_update_every=20, epsilon_fraction=0.5, hidden_sizes=(16,))
+                      target_update_every=20, epsilon_fraction=0.5, hidden_sizes=(16,),
+                      penalty_phase=request.param)
     return instrumented_run(scenario, cfg)
 
 

@@ -37,7 +37,7 @@ targets:
     ego_trigger_distance_m: 20.0         # yields while the ego is this close to the conflict point
     ego_min_speed_mps: 2.0               # ... and moving at least this fast (an ego that waits is not turning)
     yield_range_m: 25.0                  # ... and the target is closer than this to it
-    commit_distance_m: -3.0              # ... until it is this far past it (then it drives on)
+    commit_distance_m: 6.0               # ... until it is this close to it: too close to stop, it drives on
     yield_speed_mps: 2.0                 # slows to this, never lower: it never stops
     yield_deceleration_mps2: 6.0         # firm braking once it sees the ego turning
 

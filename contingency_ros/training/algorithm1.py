@@ -70,8 +70,13 @@ class TrainConfig:
         "fraction of a learner's steps over which epsilon decays linearly"))
     alpha: float = field(default=3.0, metadata=_h("trajectory penalty weight alpha (eq. 4)"))
     delta: float = field(default=0.1, metadata=_h("trajectory penalty offset delta (eq. 4)"))
-    penalty_bins: int = field(default=10, metadata=_h(
-        "histogram cells of the ego-speed density over [0, v_max]"))
+    penalty_bins: int = field(default=3, metadata=_h(
+        "histogram cells of the ego-speed density over [0, v_max]: 3 cells of 3 m/s are "
+        "speed regimes (slow, moderate, fast), so being different means another regime"))
+    penalty_phase: str = field(default="approach", metadata=_h(
+        "which ego speeds phi counts: 'approach' (only while the ego has not passed the "
+        "intersection, for pi1 and for pi*'s reference samples alike: the part of the drive a "
+        "contingency is for) or 'episode' (all of them)"))
     reference_samples: int = field(default=100, metadata=_h(
         "latest pi* buffer samples standing for E[tau_pi*]"))
     beta: float = field(default=0.5, metadata=_h(
@@ -101,6 +106,7 @@ class TrainConfig:
             ("epsilon_fraction", 0 < self.epsilon_fraction <= 1),
             ("alpha", self.alpha >= 0), ("delta", self.delta > 0),
             ("penalty_bins", self.penalty_bins >= 1),
+            ("penalty_phase", self.penalty_phase in PENALTY_PHASES),
             ("beta", 0 <= self.beta <= 1), ("reference_samples", self.reference_samples >= 1),
             ("hidden_sizes", len(self.hidden_sizes) >= 1 and min(self.hidden_sizes) >= 1),
             ("contingency", set(self.contingency) <= set(CONTINGENCY_LEARNERS)
@@ -127,6 +133,7 @@ class LearnerSpec:
 
 
 CONTINGENCY_LEARNERS = ("pi1", "pi1_rbinit")
+PENALTY_PHASES = ("episode", "approach")
 
 
 @dataclass
@@ -146,8 +153,10 @@ class _Actor:
     """A learner's batch of environments, with per-episode speed histograms for M."""
 
     def __init__(self, spec: LearnerSpec, learner: DQNLearner, sim: Simulator,
-                 envs: int, rng: np.random.Generator, penalty: TrajectoryPenalty) -> None:
+                 envs: int, rng: np.random.Generator, penalty: TrajectoryPenalty,
+                 approach_only: bool) -> None:
         self.spec, self.learner, self.sim, self.rng, self.penalty = spec, learner, sim, rng, penalty
+        self.approach_only = approach_only
         self.state = sim.sample_initial_state(rng, envs, p_aggressive=1.0)
         self.obs = sim.observation(self.state)
         self.speed_counts = np.zeros((envs, penalty.bins))
@@ -156,6 +165,8 @@ class _Actor:
         self.steps = 0
 
     def _count_speeds(self, idx: np.ndarray) -> None:
+        if self.approach_only:
+            idx = idx[~self.sim.passed_intersection(self.state)[idx]]
         self.speed_counts[idx, self.penalty.cells(self.state.ego_v_mps[idx])] += 1.0
 
     def reset(self, i: int, reference: DQNLearner) -> None:
@@ -196,17 +207,33 @@ class ContingencyTrainer:
                                  config.dqn(contingency=spec.penalised),
                                  int(ss.generate_state(1)[0]))
             self.actors.append(_Actor(spec, learner, self.sim, config.envs_per_policy,
-                                      np.random.default_rng(ss), self.penalty))
+                                      np.random.default_rng(ss), self.penalty,
+                                      config.penalty_phase == "approach"))
         self.episodes: list[EpisodeLog] = []
+        self._reference_cache: tuple[int, np.ndarray] | None = None
 
     @property
     def reference(self) -> DQNLearner:
         return self.actors[0].learner
 
     def _reference_speeds(self) -> np.ndarray:
+        """Ego speeds of pi*'s latest buffer samples (of the approach, if phi counts only it)."""
         buf = self.reference.buffer
-        idx = buf.latest(self.config.reference_samples)
-        return buf.obs[idx, 1].astype(np.float64) * self.scenario.observation.speed_scale_mps
+        if self._reference_cache is not None and self._reference_cache[0] == buf.added:
+            return self._reference_cache[1]
+        n = self.config.reference_samples
+        if self.config.penalty_phase == "approach":
+            idx = buf.latest(len(buf))
+            o = self.scenario.observation
+            exit_progress = (self.sim.table.zone_exit_s_m - self.sim.path.conflict_s_m) \
+                / o.ego_progress_scale_m
+            approach = idx[buf.obs[idx, 0] < exit_progress][:n]
+            idx = approach if approach.size else idx[:n]
+        else:
+            idx = buf.latest(n)
+        speeds = buf.obs[idx, 1].astype(np.float64) * self.scenario.observation.speed_scale_mps
+        self._reference_cache = (buf.added, speeds)
+        return speeds
 
     def _epsilon(self, steps: int, total: int) -> float:
         c = self.config
