@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Regenerates every figure of docs/results.md from the shipped models (about 1.5 minutes here).
+# Regenerates every figure of docs/results.md from the shipped models (about 1.5 minutes here, after training).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup_env.sh

@@ -42,7 +42,7 @@ class TrainConfig:
     total_steps: int = field(default=150_000, metadata=_h(
         "environment transitions of pi*; afterwards its buffer, the contingency reference, "
         "stays as it is"))
-    contingency_steps: int = field(default=200_000, metadata=_h(
+    contingency_steps: int = field(default=400_000, metadata=_h(
         "environment transitions of each contingency policy (they start when pi*'s buffer "
         "is full)"))
     envs_per_policy: int = field(default=16, metadata=_h(
