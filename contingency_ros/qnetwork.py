@@ -53,6 +53,24 @@ def linear_weights(state_dict: Mapping[str, torch.Tensor]) -> list[tuple[NDArray
     return out
 
 
+def relu_mlp_forward(layers: Sequence[tuple[NDArray[np.float32], NDArray[np.float32]]],
+                     x: NDArray[np.float32],
+                     inputs: list[NDArray[np.float32]] | None = None) -> NDArray[np.float32]:
+    """x @ W + b per layer (W [in, out]), ReLU between layers, float32. With ``inputs``, the
+    input of every layer (x, then each post-ReLU activation) is appended to it (for a backward
+    pass)."""
+    h = np.asarray(x, dtype=np.float32)
+    last = len(layers) - 1
+    for i, (w, b) in enumerate(layers):
+        if inputs is not None:
+            inputs.append(h)
+        h = h @ w
+        h += b
+        if i < last:
+            np.maximum(h, 0.0, out=h)
+    return h
+
+
 class GreedyQPolicy:
     """argmax_a Q(o, a) with numpy; ties to the lowest action index (as torch's argmax)."""
 
@@ -72,13 +90,7 @@ class GreedyQPolicy:
         h = np.asarray(obs, dtype=np.float32)
         if h.ndim != 2 or h.shape[1] != self.observation_size:
             raise ValueError(f"observations must be [B, {self.observation_size}], got {h.shape}")
-        last = len(self.layers) - 1
-        for i, (w, b) in enumerate(self.layers):
-            h = h @ w
-            h += b
-            if i < last:
-                np.maximum(h, 0.0, out=h)
-        return h
+        return relu_mlp_forward(self.layers, h)
 
     def __call__(self, obs: NDArray[np.float32]) -> NDArray[np.int64]:
         return np.argmax(self.q_values(obs), axis=1).astype(np.int64)

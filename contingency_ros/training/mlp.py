@@ -20,7 +20,7 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
-from ..qnetwork import QNetwork
+from ..qnetwork import QNetwork, relu_mlp_forward
 
 F32 = NDArray[np.float32]
 
@@ -76,27 +76,12 @@ class NumpyMLP:
 
     # ------------------------------------------------------------------------------- compute
     def __call__(self, x: F32) -> F32:
-        h = np.asarray(x, dtype=np.float32)
-        last = len(self.layers) - 1
-        for k, (w, b) in enumerate(self.layers):
-            h = h @ w
-            h += b
-            if k < last:
-                np.maximum(h, 0.0, out=h)
-        return h
+        return relu_mlp_forward(self.layers, x)
 
     def forward(self, x: F32) -> tuple[F32, list[F32]]:
         """Output and the inputs of every layer (post-ReLU activations), for ``backward``."""
-        inputs = [np.asarray(x, dtype=np.float32)]
-        h = inputs[0]
-        last = len(self.layers) - 1
-        for k, (w, b) in enumerate(self.layers):
-            h = h @ w
-            h += b
-            if k < last:
-                np.maximum(h, 0.0, out=h)
-                inputs.append(h)
-        return h, inputs
+        inputs: list[F32] = []
+        return relu_mlp_forward(self.layers, x, inputs), inputs
 
     def backward(self, inputs: list[F32], d_out: F32, grad: F32) -> None:
         """Gradient of a loss with dL/d(output) = ``d_out``, written into the flat ``grad``."""
