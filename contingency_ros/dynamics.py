@@ -21,18 +21,27 @@ STEP_PARAMS = (
 )
 
 
-COLLIDED = 1
-SENSITIVE = 2
-
-
 def pack_step_params(**values: float) -> np.ndarray:
     """The kernel's constants as one float64 array, in ``STEP_PARAMS`` order (one argument
     instead of eighteen keeps the per-call overhead down)."""
-    missing = set(STEP_PARAMS) - set(values)
-    extra = set(values) - set(STEP_PARAMS)
+    return _pack("step", STEP_PARAMS, values)
+
+
+OBSERVATION_PARAMS = ("clear_d", "conflict_s", "ego_scale", "speed_scale", "distance_scale",
+                      "absent_d", "absent_v")
+
+
+def pack_observation_params(**values: float) -> np.ndarray:
+    """The observation's constants as one float64 array, in ``OBSERVATION_PARAMS`` order."""
+    return _pack("observation", OBSERVATION_PARAMS, values)
+
+
+def _pack(what: str, order: tuple[str, ...], values: dict[str, float]) -> np.ndarray:
+    missing = set(order) - set(values)
+    extra = set(values) - set(order)
     if missing or extra:
-        raise ValueError(f"step params: missing {sorted(missing)}, unknown {sorted(extra)}")
-    return np.array([float(values[k]) for k in STEP_PARAMS])
+        raise ValueError(f"{what} params: missing {sorted(missing)}, unknown {sorted(extra)}")
+    return np.array([float(values[k]) for k in order])
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
@@ -42,14 +51,14 @@ def advance_env(
     table_lo: np.ndarray, table_hi: np.ndarray, params: np.ndarray,
     acc: np.ndarray,                                  # [N] scratch
     sensitive: np.ndarray,                            # [N] bool out
-) -> int:
+) -> bool:
     """One decision (``substeps`` physics sub-steps) of environment ``b``, in place; a collided
-    environment is frozen at the collision instant. Returns ``COLLIDED`` | ``SENSITIVE`` bits.
+    environment is frozen at the collision instant. Returns whether the ego collided.
 
     ``sensitive[i]``: at some sub-step target i's behaviour changed, or would have changed, its
-    motion (a cooperative driver's yield condition held, or its speed floor bit); ``SENSITIVE``
-    if any did. The decision is the same for every assignment of behaviours that agrees on the
-    sensitive targets: the planner's rollouts that differ only there share it (``rollouts.py``)."""
+    motion (a cooperative driver's yield condition held, or its speed floor bit). The decision
+    is the same for every assignment of behaviours that agrees on the sensitive targets: the
+    planner's rollouts that differ only there share it (``rollouts.py``)."""
     (table_ds, substeps_f, dt, ego_v_max, length, conflict_s, zone_exit_s, coop_trigger,
      coop_ego_min_speed, coop_range, coop_commit, coop_speed, coop_decel, idm_a, idm_b_sqrt2,
      idm_b_max, idm_T, idm_s0, idm_delta) = (
@@ -60,7 +69,6 @@ def advance_env(
     n_tgt = tgt_d.shape[1]
     n_cells = table_lo.shape[0]
     delta_is_4 = idm_delta == 4.0
-    flags = 0
     for i in range(n_tgt):
         sensitive[i] = False
     for _ in range(substeps):
@@ -82,7 +90,6 @@ def advance_env(
             v = tgt_v[b, i]
             v0_eff = tgt_v_desired[b, i]
             if approaching and d > coop_commit and d < coop_range:
-                flags |= SENSITIVE
                 sensitive[i] = True
                 if behaviour[b, i] == 0:
                     v0_eff = coop_speed
@@ -119,7 +126,6 @@ def advance_env(
             v_new = v + acc[i] * dt
             coop_floor = coop_speed if v >= coop_speed else v
             if v_new < coop_floor:
-                flags |= SENSITIVE
                 sensitive[i] = True
                 v_new = coop_floor if behaviour[b, i] == 0 else max(v_new, 0.0)
             d_new = tgt_d[b, i] - 0.5 * (v + v_new) * dt
@@ -128,8 +134,8 @@ def advance_env(
             if d_new >= lo and d_new <= hi:
                 hit = True
         if hit:
-            return flags | COLLIDED
-    return flags
+            return True
+    return False
 
 
 @numba.njit(cache=True, nogil=True)
@@ -159,9 +165,8 @@ def step_kernel(
         reward_out[b] = 0.0
         if not active[b]:
             continue
-        collided_out[b] = (advance_env(b, ego_s, ego_v, tgt_d, tgt_v, tgt_v_desired, behaviour,
-                                       ego_accel[b], table_lo, table_hi, params, acc, sensitive)
-                           & COLLIDED) != 0
+        collided_out[b] = advance_env(b, ego_s, ego_v, tgt_d, tgt_v, tgt_v_desired, behaviour,
+                                      ego_accel[b], table_lo, table_hi, params, acc, sensitive)
         # Episode bookkeeping: reward -5 on collision (terminal), -0.1 otherwise; success once
         # the ego reaches the goal; truncation at the episode limit if neither happened.
         decision_index[b] += 1
@@ -180,10 +185,12 @@ def step_kernel(
 def observe_env(
     b: int, ego_s: np.ndarray, ego_v: np.ndarray, tgt_d: np.ndarray, tgt_v: np.ndarray,
     out: np.ndarray, row: int,                       # writes out[row, :] (float32)
-    clear_d: float, conflict_s: float, ego_scale: float, speed_scale: float,
-    distance_scale: float, absent_d: float, absent_v: float,
+    obs_params: np.ndarray,                          # see ``pack_observation_params``
 ) -> None:
     """The observation of environment ``b`` (layout in ``Simulator.observation``)."""
+    clear_d, conflict_s, ego_scale, speed_scale, distance_scale, absent_d, absent_v = (
+        obs_params[0], obs_params[1], obs_params[2], obs_params[3], obs_params[4],
+        obs_params[5], obs_params[6])
     n_tgt = tgt_d.shape[1]
     k_obs = (out.shape[1] - 2) // 2
     out[row, 0] = (ego_s[b] - conflict_s) / ego_scale
@@ -206,9 +213,7 @@ def observe_env(
 def observation_kernel(
     ego_s: np.ndarray, ego_v: np.ndarray, tgt_d: np.ndarray, tgt_v: np.ndarray,
     out: np.ndarray,                                   # [B, 2 + 2K] float32 out
-    clear_d: float, conflict_s: float, ego_scale: float, speed_scale: float,
-    distance_scale: float, absent_d: float, absent_v: float,
+    obs_params: np.ndarray,                            # see ``pack_observation_params``
 ) -> None:
     for b in range(tgt_d.shape[0]):
-        observe_env(b, ego_s, ego_v, tgt_d, tgt_v, out, b, clear_d, conflict_s, ego_scale,
-                    speed_scale, distance_scale, absent_d, absent_v)
+        observe_env(b, ego_s, ego_v, tgt_d, tgt_v, out, b, obs_params)

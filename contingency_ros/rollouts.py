@@ -2,8 +2,8 @@
 
 Rollouts from one state that differ only in mu (or in the policy) follow the same physical
 trajectory until a hidden behaviour makes a difference, which happens only when a cooperative
-driver's yield condition or speed floor comes into play (``dynamics.advance_env`` reports it as
-``SENSITIVE``). The engine exploits that, exactly:
+driver's yield condition or speed floor comes into play (``dynamics.advance_env`` reports which
+targets that happened to). The engine exploits that, exactly:
 
 * configurations are merged when equal (their weights add) and sorted with the nearest target
   most significant, so rollouts that still share a physical state sit next to each other;
@@ -26,7 +26,7 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-from .dynamics import COLLIDED, advance_env, observe_env
+from .dynamics import advance_env, observe_env
 from .simulator import SimState, Simulator
 
 Policy = Callable[[NDArray[np.float32]], NDArray[np.integer]]
@@ -98,10 +98,6 @@ def rollout(sim: Simulator, state: SimState, mu: NDArray[np.int8],
     batch.behaviour[:] = np.tile(configs, (n_pol, 1))
     rollout_id = np.arange(total, dtype=np.int64)
     collided = np.zeros(total, dtype=np.bool_)
-    o = sim.scenario.observation
-    obs_params = np.array([sim.table.clear_d_m, sim.path.conflict_s_m, o.ego_progress_scale_m,
-                           o.speed_scale_mps, o.target_distance_scale_m,
-                           o.absent_target_distance_m, sim.scenario.targets.desired_speed_max_mps])
     unique_obs = np.empty((total, sim.observation_size), dtype=np.float32)
     unique_index = np.empty(total, dtype=np.int64)
     unique_policy = np.empty(total, dtype=np.int64)
@@ -111,7 +107,8 @@ def rollout(sim: Simulator, state: SimState, mu: NDArray[np.int8],
     while steps < horizon_decisions and n:
         n_unique = observe_distinct(
             n, batch.ego_s_m, batch.ego_v_mps, batch.target_d_m, batch.target_v_mps,
-            rollout_id, n_cfg, unique_obs, unique_index, unique_policy, obs_params, share)
+            rollout_id, n_cfg, unique_obs, unique_index, unique_policy, sim.observation_params,
+            share)
         bounds = np.searchsorted(unique_policy[:n_unique], np.arange(n_pol + 1))
         for p, policy in enumerate(policies):
             lo, hi = int(bounds[p]), int(bounds[p + 1])
@@ -127,7 +124,7 @@ def rollout(sim: Simulator, state: SimState, mu: NDArray[np.int8],
             n, batch.ego_s_m, batch.ego_v_mps, batch.target_d_m, batch.target_v_mps,
             batch.target_desired_v_mps, batch.behaviour, batch.decision_index, rollout_id,
             unique_index, unique_action, sim.accelerations_mps2, collided,
-            sim.table.d_lo_m, sim.table.d_hi_m, sim._step_params, sim.table.zone_exit_s_m,
+            sim.table.d_lo_m, sim.table.d_hi_m, sim.step_params, sim.table.zone_exit_s_m,
             share, counts)
         steps += 1
     return RolloutResult(configs, w, collided.reshape(n_pol, n_cfg), steps, int(counts[0]),
@@ -163,9 +160,7 @@ def observe_distinct(
     width = unique_obs.shape[1]
     for j in range(n):
         p = rollout_id[j] // n_cfg
-        observe_env(j, ego_s, ego_v, tgt_d, tgt_v, unique_obs, u, obs_params[0],
-                    obs_params[1], obs_params[2], obs_params[3], obs_params[4], obs_params[5],
-                    obs_params[6])
+        observe_env(j, ego_s, ego_v, tgt_d, tgt_v, unique_obs, u, obs_params)
         same = share and u > 0 and unique_policy[u - 1] == p
         if same:
             for c in range(width):
@@ -196,13 +191,13 @@ def advance_rollouts(
     n_tgt = tgt_d.shape[1]
     acc = np.empty(n_tgt)
     sensitive = np.zeros(n_tgt, dtype=np.bool_)
-    # The last simulated row: its state before and after the decision, action, flags, and the
-    # targets whose behaviour its decision depended on.
+    # The last simulated row: its state before and after the decision, action, outcome, and
+    # the targets whose behaviour its decision depended on.
     pre = np.empty(2 + 2 * n_tgt)
     post = np.empty(2 + 2 * n_tgt)
     last_behaviour = np.empty(n_tgt, dtype=np.int8)
     last_action = -1
-    last_flags = 0
+    last_collided = False
     w = 0
     for j in range(n):
         action = unique_action[unique_index[j]]
@@ -219,7 +214,7 @@ def advance_rollouts(
             for i in range(n_tgt):
                 tgt_d[j, i] = post[2 + i]
                 tgt_v[j, i] = post[2 + n_tgt + i]
-            flags = last_flags
+            hit = last_collided
             counts[1] += 1
         else:
             pre[0] = ego_s[j]
@@ -227,7 +222,7 @@ def advance_rollouts(
             for i in range(n_tgt):
                 pre[2 + i] = tgt_d[j, i]
                 pre[2 + n_tgt + i] = tgt_v[j, i]
-            flags = advance_env(j, ego_s, ego_v, tgt_d, tgt_v, tgt_v_desired, behaviour,
+            hit = advance_env(j, ego_s, ego_v, tgt_d, tgt_v, tgt_v_desired, behaviour,
                                 accelerations[action], table_lo, table_hi, params, acc,
                                 sensitive)
             for i in range(n_tgt):
@@ -238,10 +233,10 @@ def advance_rollouts(
                 post[2 + i] = tgt_d[j, i]
                 post[2 + n_tgt + i] = tgt_v[j, i]
             last_action = action
-            last_flags = flags
+            last_collided = hit
             counts[0] += 1
         decision_index[j] += 1
-        if flags & COLLIDED:
+        if hit:
             collided[rollout_id[j]] = True
             continue
         if ego_s[j] >= zone_exit_s or decision_index[j] >= max_decisions:

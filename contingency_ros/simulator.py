@@ -23,7 +23,12 @@ from dataclasses import dataclass, fields
 import numpy as np
 from numpy.typing import NDArray
 
-from .dynamics import observation_kernel, pack_step_params, step_kernel
+from .dynamics import (
+    observation_kernel,
+    pack_observation_params,
+    pack_step_params,
+    step_kernel,
+)
 from .geometry import ConflictTable, EgoPath
 from .scenario import Scenario
 
@@ -117,7 +122,7 @@ class Simulator:
         self.observation_size = scenario.observation.size
         idm = scenario.targets.idm
         coop = scenario.targets.cooperative
-        self._step_params = pack_step_params(
+        self.step_params = pack_step_params(
             table_ds=self.table.ds_m, substeps=scenario.timing.substeps,
             dt=scenario.timing.physics_dt_s, ego_v_max=scenario.ego.max_speed_mps,
             length=scenario.vehicles.length_m, conflict_s=self.path.conflict_s_m,
@@ -132,6 +137,12 @@ class Simulator:
             idm_s0=idm.minimum_gap_m, idm_delta=idm.acceleration_exponent,
             goal_s=self.path.goal_s_m, max_decisions=scenario.timing.max_decisions,
             reward_collision=scenario.reward.collision, reward_step=scenario.reward.step)
+        obs = scenario.observation
+        self.observation_params = pack_observation_params(
+            clear_d=self.table.clear_d_m, conflict_s=self.path.conflict_s_m,
+            ego_scale=obs.ego_progress_scale_m, speed_scale=obs.speed_scale_mps,
+            distance_scale=obs.target_distance_scale_m, absent_d=obs.absent_target_distance_m,
+            absent_v=scenario.targets.desired_speed_max_mps)
 
     # ----------------------------------------------------------------------------- episodes
     def sample_initial_state(self, rng: np.random.Generator, batch_size: int = 1,
@@ -209,7 +220,7 @@ class Simulator:
             state.ego_s_m, state.ego_v_mps, state.target_d_m, state.target_v_mps,
             state.target_desired_v_mps, state.behaviour, self.accelerations_mps2[action],
             act, collided, success, truncated, reward, state.decision_index, state.score,
-            self.table.d_lo_m, self.table.d_hi_m, self._step_params)
+            self.table.d_lo_m, self.table.d_hi_m, self.step_params)
         return StepOutcome(reward, collided, success, collided | success, truncated)
 
     # ------------------------------------------------------------------------- observations
@@ -236,9 +247,7 @@ class Simulator:
         out = np.empty((state.batch_size, o.size), dtype=np.float32)
         observation_kernel(
             state.ego_s_m, state.ego_v_mps, state.target_d_m, state.target_v_mps, out,
-            self.table.clear_d_m, self.path.conflict_s_m, o.ego_progress_scale_m,
-            o.speed_scale_mps, o.target_distance_scale_m, o.absent_target_distance_m,
-            self.scenario.targets.desired_speed_max_mps)
+            self.observation_params)
         return out
 
     def passed_intersection(self, state: SimState) -> BoolArray:

@@ -68,7 +68,6 @@ class DQNLearner:
         self.target.copy_from(self.online)
         self.n_actions = n_actions
         self.optimizer = Adam(self.online.flat.size, config.learning_rate)
-        self._grad = np.zeros_like(self.online.flat)
         self.buffer = ReplayBuffer(config.buffer_capacity, observation_size)
         self.updates = 0
         self.rng = np.random.default_rng(seed)
@@ -100,9 +99,9 @@ class DQNLearner:
         loss = float(np.mean(td * td))       # the paper's squared TD error
         d_q = np.zeros_like(q)
         d_q[rows, batch.action] = td * np.float32(2.0 / n)
-        self.online.backward(inputs, d_q, self._grad)
-        clip_grad_norm(self._grad, cfg.max_grad_norm)
-        self.optimizer.step(self.online.flat, self._grad)
+        self.online.backward(inputs, d_q)
+        clip_grad_norm(self.online.grad, cfg.max_grad_norm)
+        self.optimizer.step(self.online.flat, self.online.grad)
         self.updates += 1
         if self.updates % cfg.target_update_every == 0:
             self.target.copy_from(self.online)

@@ -35,6 +35,8 @@ class NumpyMLP:
         count = sum(i * o + o for i, o in zip(self.sizes[:-1], self.sizes[1:], strict=True))
         self.flat: F32 = np.zeros(count, dtype=np.float32)
         self.layers = self.views(self.flat)
+        self.grad: F32 = np.zeros_like(self.flat)     # written by ``backward``
+        self._grad_layers = self.views(self.grad)
 
     def views(self, flat: F32) -> list[tuple[F32, F32]]:
         """(W [in, out], b [out]) per layer, as views into ``flat`` (parameters or gradients)."""
@@ -83,12 +85,12 @@ class NumpyMLP:
         inputs: list[F32] = []
         return relu_mlp_forward(self.layers, x, inputs), inputs
 
-    def backward(self, inputs: list[F32], d_out: F32, grad: F32) -> None:
+    def backward(self, inputs: list[F32], d_out: F32) -> None:
         """Gradient of a loss with dL/d(output) = ``d_out``, written into the flat ``grad``."""
         g = d_out
         for k in range(len(self.layers) - 1, -1, -1):
             w, _ = self.layers[k]
-            gw, gb = self.views(grad)[k]
+            gw, gb = self._grad_layers[k]
             np.matmul(inputs[k].T, g, out=gw)
             g.sum(axis=0, out=gb)
             if k > 0:
