@@ -4,13 +4,20 @@ At a decision, for every available policy pi and every sampled configuration mu_
 roll pi out in the simulator from the current observed state with the targets' behaviours set to
 mu_i, to the end of the episode or ``horizon_decisions``; C(pi, mu_i) = 1 if it collides. Then
 
-    pi_chosen = argmin_pi  sum_i w_i C(pi, mu_i)         (ties go to the first policy, pi*)
+    pi_chosen = argmin_pi  sum_i w_i C(pi, mu_i)
 
 with w_i = 1/M for sampled configurations, or the exact probabilities when the support is
 enumerated. All P x M rollouts advance together (``rollouts.py``): one compiled step over the
 whole batch and one call of each policy on its distinct observations per decision, never a
 Python loop over rollouts. A rollout stops counting once its ego is past the conflict zone
 (nothing can hit it any more).
+
+Algorithm 2 does not say how ties are broken, and ties are the common case: most decisions find
+every policy at the same estimate, often 0. With ``planner.break_ties_by_progress`` (the
+scenario's default) the tied policy that gets the ego past the conflict zone soonest on average,
+sum_i w_i T(pi, mu_i) with T the decisions until it cleared the zone (the horizon if it collided
+or never did), acts; remaining ties, and every tie when the option is off, go to the first
+policy, pi*. Safety still comes first: the tie-break never picks a policy with a higher estimate.
 """
 
 from __future__ import annotations
@@ -26,13 +33,16 @@ from .belief import Belief, sample_configurations
 from .rollouts import Policy, RolloutResult, rollout
 from .simulator import SimState, Simulator
 
-__all__ = ["ContingencyPlanner", "PlannerDecision", "Policy"]
+_TIE = 1e-12    # estimates closer than this are equal (float round-off of the weighted sums)
+
+__all__ = ["ContingencyPlanner", "PlannerDecision", "Policy", "choose_policy"]
 
 
 @dataclass(frozen=True)
 class PlannerDecision:
     chosen: int                              # index into the policies given
     collision_rate: NDArray[np.float64]      # [P] estimated P(fail | pi, mu)
+    clear_decisions: NDArray[np.float64]     # [P] expected decisions until past the zone
     belief: Belief
     configurations: int                      # how many mu were rolled out
     enumerated: bool                         # the support was enumerated exactly
@@ -44,10 +54,13 @@ class ContingencyPlanner:
     """Chooses, at each decision, the policy with the lowest estimated collision rate."""
 
     def __init__(self, sim: Simulator, samples: int | None = None,
-                 horizon_decisions: int | None = None, share: bool = True) -> None:
+                 horizon_decisions: int | None = None, share: bool = True,
+                 break_ties_by_progress: bool | None = None) -> None:
         cfg = sim.scenario.planner
         self.sim = sim
         self.share = share      # False: no shared work between rollouts (same estimates)
+        self.break_ties_by_progress = cfg.break_ties_by_progress \
+            if break_ties_by_progress is None else break_ties_by_progress
         self.samples = cfg.samples if samples is None else samples
         self.horizon_decisions = cfg.horizon_decisions if horizon_decisions is None \
             else horizon_decisions
@@ -80,8 +93,20 @@ class ContingencyPlanner:
         t0 = time.perf_counter()
         relevant = state.target_d_m[0] >= self.sim.table.clear_d_m
         mu, weights, enumerated = sample_configurations(belief, self.samples, rng, relevant)
-        rates, steps = self.collision_rates(state, mu, weights, policies)
-        best = float(rates.min())
-        chosen = int(np.flatnonzero(rates <= best + 1e-12)[0])
-        return PlannerDecision(chosen, rates, belief, int(mu.shape[0]), enumerated, steps,
-                               time.perf_counter() - t0)
+        result = self.rollout(state, mu, weights, policies)
+        rates, clear = result.collision_rates(), result.expected_clear_decisions()
+        chosen = choose_policy(rates, clear, self.break_ties_by_progress)
+        return PlannerDecision(chosen, rates, clear, belief, int(mu.shape[0]), enumerated,
+                               result.decisions, time.perf_counter() - t0)
+
+
+def choose_policy(collision_rate: NDArray[np.float64], clear_decisions: NDArray[np.float64],
+                  break_ties_by_progress: bool) -> int:
+    """The index of the policy with the lowest collision rate; among equal rates the one with
+    the fewest expected decisions to clear the zone (if asked), then the first."""
+    tied = np.flatnonzero(collision_rate <= float(collision_rate.min()) + _TIE)
+    if break_ties_by_progress and tied.size > 1:
+        soonest = clear_decisions[tied]
+        tied = tied[soonest <= float(soonest.min()) + _TIE]
+    return int(tied[0])
+

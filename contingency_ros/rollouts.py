@@ -39,6 +39,8 @@ class RolloutResult:
     configurations: NDArray[np.int8]     # [S, N] the mu rolled out (distinct, sorted, if shared)
     weights: NDArray[np.float64]         # [S] their summed weights
     collided: NDArray[np.bool_]          # [P, S] C(pi, mu)
+    clear_decisions: NDArray[np.int64]   # [P, S] decisions until the ego cleared the conflict
+    #                                      zone; the horizon if it collided or never cleared it
     decisions: int                       # decisions simulated (longest rollout)
     simulated_rows: int                  # row-decisions the simulator actually computed
     shared_rows: int                     # row-decisions copied from an identical neighbour
@@ -48,6 +50,11 @@ class RolloutResult:
         """Weighted collision rate [P], clipped against float round-off past 1."""
         rates = self.collided.astype(np.float64) @ self.weights / self.weights.sum()
         return np.clip(rates, 0.0, 1.0)
+
+    def expected_clear_decisions(self) -> NDArray[np.float64]:
+        """Weighted mean [P] of ``clear_decisions``: how soon each policy gets the ego past
+        the conflict zone (a rollout that collides or never clears it counts the horizon)."""
+        return self.clear_decisions.astype(np.float64) @ self.weights / self.weights.sum()
 
 
 def merge_configurations(mu: NDArray[np.int8], weights: NDArray[np.float64],
@@ -98,6 +105,7 @@ def rollout(sim: Simulator, state: SimState, mu: NDArray[np.int8],
     batch.behaviour[:] = np.tile(configs, (n_pol, 1))
     rollout_id = np.arange(total, dtype=np.int64)
     collided = np.zeros(total, dtype=np.bool_)
+    clear_decisions = np.full(total, horizon_decisions, dtype=np.int64)
     unique_obs = np.empty((total, sim.observation_size), dtype=np.float32)
     unique_index = np.empty(total, dtype=np.int64)
     unique_policy = np.empty(total, dtype=np.int64)
@@ -123,11 +131,12 @@ def rollout(sim: Simulator, state: SimState, mu: NDArray[np.int8],
         n = advance_rollouts(
             n, batch.ego_s_m, batch.ego_v_mps, batch.target_d_m, batch.target_v_mps,
             batch.target_desired_v_mps, batch.behaviour, batch.decision_index, rollout_id,
-            unique_index, unique_action, sim.accelerations_mps2, collided,
-            sim.table.d_lo_m, sim.table.d_hi_m, sim.step_params, sim.table.zone_exit_s_m,
-            share, counts)
+            unique_index, unique_action, sim.accelerations_mps2, collided, clear_decisions,
+            steps + 1, sim.table.d_lo_m, sim.table.d_hi_m, sim.step_params,
+            sim.table.zone_exit_s_m, share, counts)
         steps += 1
-    return RolloutResult(configs, w, collided.reshape(n_pol, n_cfg), steps, int(counts[0]),
+    return RolloutResult(configs, w, collided.reshape(n_pol, n_cfg),
+                         clear_decisions.reshape(n_pol, n_cfg), steps, int(counts[0]),
                          int(counts[1]), policy_rows)
 
 
@@ -181,12 +190,13 @@ def advance_rollouts(
     n: int, ego_s: np.ndarray, ego_v: np.ndarray, tgt_d: np.ndarray, tgt_v: np.ndarray,
     tgt_v_desired: np.ndarray, behaviour: np.ndarray, decision_index: np.ndarray,
     rollout_id: np.ndarray, unique_index: np.ndarray, unique_action: np.ndarray,
-    accelerations: np.ndarray, collided: np.ndarray,
+    accelerations: np.ndarray, collided: np.ndarray, clear_decisions: np.ndarray, step: int,
     table_lo: np.ndarray, table_hi: np.ndarray, params: np.ndarray, zone_exit_s: float,
     share: bool, counts: np.ndarray,
 ) -> int:
     """One decision of the first ``n`` rows; returns how many are still running, compacted to
-    the front in order. ``collided[rollout_id]`` is set for rows that collide."""
+    the front in order. ``collided[rollout_id]`` is set for rows that collide, and
+    ``clear_decisions[rollout_id] = step`` for rows whose ego leaves the conflict zone."""
     max_decisions = params[20]
     n_tgt = tgt_d.shape[1]
     acc = np.empty(n_tgt)
@@ -239,7 +249,10 @@ def advance_rollouts(
         if hit:
             collided[rollout_id[j]] = True
             continue
-        if ego_s[j] >= zone_exit_s or decision_index[j] >= max_decisions:
+        if ego_s[j] >= zone_exit_s:
+            clear_decisions[rollout_id[j]] = step
+            continue
+        if decision_index[j] >= max_decisions:
             continue
         if w != j:
             ego_s[w] = ego_s[j]

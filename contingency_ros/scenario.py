@@ -124,6 +124,7 @@ class BeliefConfig:
 class PlannerConfig:
     samples: int = field(metadata={"ge": 1})
     horizon_decisions: int = field(metadata={"ge": 1})
+    break_ties_by_progress: bool = field()
 
 
 @dataclass(frozen=True)

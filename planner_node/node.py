@@ -535,7 +535,8 @@ class PlannerNode(Node):
             "label": str(label), "episode": label.episode, "decision": label.decision,
             "seed": self.seed, "stamp_s": p.scene.stamp_ns / 1e9,
             "policies": [{"name": e.name, "role": e.role, "weights_sha256": e.mirror_digest,
-                          "collision_rate": float(d.collision_rate[i])}
+                          "collision_rate": float(d.collision_rate[i]),
+                          "clear_decisions": round(float(d.clear_decisions[i]), 3)}
                          for i, e in enumerate(p.used)],
             "chosen": p.chosen.name if p.chosen is not None else "fallback",
             "source": source, "action": action, "accel_mps2": accel,

@@ -15,7 +15,7 @@ from numpy.typing import NDArray
 from contingency_ros.belief import Belief, sample_configurations
 from contingency_ros.controller import HierarchicalController
 from contingency_ros.episodes import run_hcontrol, run_hcontrol_episode
-from contingency_ros.planner import ContingencyPlanner, Policy
+from contingency_ros.planner import ContingencyPlanner, Policy, choose_policy
 from contingency_ros.scenario import load_scenario
 from contingency_ros.scripted import (
     ConstantPolicy,
@@ -54,20 +54,29 @@ def danger_state() -> SimState:
     return make_state(17.0, 6.0, d, [AGGRESSIVE] + [COOPERATIVE] * (N - 1))
 
 
-def brute_force_collision(sim: Simulator, state: SimState, policy: Policy,
-                          mu: NDArray[np.int8], horizon: int) -> bool:
+def brute_force_rollout(sim: Simulator, state: SimState, policy: Policy,
+                        mu: NDArray[np.int8], horizon: int) -> tuple[bool, int]:
     """One rollout, batch of one, with ``Simulator.step`` directly; ends as the planner's do
-    (termination, truncation, ego past the conflict zone, or the horizon)."""
+    (termination, truncation, ego past the conflict zone, or the horizon). Returns whether it
+    collided and the decisions until the ego cleared the conflict zone (the horizon if it
+    collided or never did)."""
     s = state.copy()
     s.behaviour[0] = mu
-    for _ in range(horizon):
+    for step in range(1, horizon + 1):
         action = np.asarray(policy(sim.observation(s)))
         out = sim.step(s, action)
         if out.collided[0]:
-            return True
-        if out.terminated[0] or out.truncated[0] or sim.passed_intersection(s)[0]:
-            return False
-    return False
+            return True, horizon
+        if sim.passed_intersection(s)[0]:
+            return False, step
+        if out.terminated[0] or out.truncated[0]:
+            return False, horizon
+    return False, horizon
+
+
+def brute_force_collision(sim: Simulator, state: SimState, policy: Policy,
+                          mu: NDArray[np.int8], horizon: int) -> bool:
+    return brute_force_rollout(sim, state, policy, mu, horizon)[0]
 
 
 def brute_force_rates(sim: Simulator, state: SimState, policies: Sequence[Policy],
@@ -112,8 +121,11 @@ def test_planner_chooses_the_stopping_policy(sim: Simulator) -> None:
     assert decision.belief.size == 2 ** N
 
 
-def test_ties_go_to_the_first_policy(sim: Simulator) -> None:
-    planner = ContingencyPlanner(sim, samples=32)
+@pytest.mark.parametrize("by_progress", [False, True])
+def test_ties_go_to_the_first_policy(sim: Simulator, by_progress: bool) -> None:
+    """Ties that progress cannot break (equal estimates and equal expected time to clear the
+    zone) go to the first policy under either tie rule."""
+    planner = ContingencyPlanner(sim, samples=32, break_ties_by_progress=by_progress)
     rng = np.random.default_rng(1)
     state, belief = danger_state(), Belief.uniform(N)
     go, stop = go_policy(sim), StopBeforeConflictPolicy(sim)
@@ -132,10 +144,47 @@ def test_ties_go_to_the_first_policy(sim: Simulator) -> None:
     assert d.chosen == 1
     np.testing.assert_allclose(d.collision_rate, [1.0, 0.0, 0.0], rtol=0, atol=ULP_SLACK)
     # With an empty road every policy is collision-free: pi* (listed first) keeps control.
-    empty = make_state(17.0, 6.0, [150.0 + 15.0 * k for k in range(N)], [AGGRESSIVE] * N)
-    d = planner.decide(empty, belief, [go, stop], rng)
+    d = planner.decide(empty_road(), belief, [go, stop], rng)
     assert d.chosen == 0
     np.testing.assert_array_equal(d.collision_rate, [0.0, 0.0])
+
+
+def empty_road() -> SimState:
+    return make_state(17.0, 6.0, [150.0 + 15.0 * k for k in range(N)], [AGGRESSIVE] * N)
+
+
+def test_equally_safe_policies_tie_break_on_progress(sim: Simulator) -> None:
+    """On an empty road both policies are safe; full throttle clears the zone sooner than
+    holding 6 m/s, so it acts when ties are broken by progress, and pi* (first) otherwise."""
+    hold, go = ConstantPolicy(3), go_policy(sim)
+    assert sim.accelerations_mps2[3] == 0.0
+    belief, rng = Belief.uniform(N), np.random.default_rng(2)
+    on = ContingencyPlanner(sim, samples=16, break_ties_by_progress=True)
+    off = ContingencyPlanner(sim, samples=16, break_ties_by_progress=False)
+    assert ContingencyPlanner(sim).break_ties_by_progress \
+        == sim.scenario.planner.break_ties_by_progress
+    d_on = on.decide(empty_road(), belief, [hold, go], rng)
+    d_off = off.decide(empty_road(), belief, [hold, go], rng)
+    for d in (d_on, d_off):
+        np.testing.assert_array_equal(d.collision_rate, [0.0, 0.0])
+        assert d.clear_decisions[1] < d.clear_decisions[0]
+    assert d_on.chosen == 1 and d_off.chosen == 0
+    # Safety first: a faster policy with a higher collision estimate is never preferred.
+    d = on.decide(danger_state(), belief, [StopBeforeConflictPolicy(sim), go], rng)
+    assert d.chosen == 0
+    assert d.collision_rate[1] > d.collision_rate[0]
+
+
+@pytest.mark.parametrize(("rates", "clear", "by_progress", "chosen"), [
+    ([0.2, 0.1, 0.1], [1.0, 9.0, 4.0], True, 2),
+    ([0.2, 0.1, 0.1], [1.0, 9.0, 4.0], False, 1),
+    ([0.1, 0.1, 0.1], [5.0, 4.0, 4.0], True, 1),
+    ([0.0, 0.5], [20.0, 1.0], True, 0),
+    ([0.3, 0.3 + 1e-13], [9.0, 1.0], True, 1),     # within round-off: a tie
+])
+def test_choose_policy(rates: list[float], clear: list[float], by_progress: bool,
+                       chosen: int) -> None:
+    assert choose_policy(np.array(rates), np.array(clear), by_progress) == chosen
 
 
 def test_an_always_colliding_policy_is_estimated_at_exactly_one(sim: Simulator) -> None:
@@ -187,6 +236,10 @@ def test_estimates_match_a_brute_force_loop(sim: Simulator, pruned: bool) -> Non
                                        planner.horizon_decisions)
     np.testing.assert_allclose(decision.collision_rate, expected, rtol=0, atol=1e-12)
     assert in_unit_interval(decision.collision_rate)
+    clear = np.array([[brute_force_rollout(sim, state, p, row, planner.horizon_decisions)[1]
+                       for row in mu] for p in policies], dtype=np.float64)
+    np.testing.assert_allclose(decision.clear_decisions, clear @ weights / weights.sum(),
+                               rtol=0, atol=1e-9)
     assert 0.0 < expected[0] < 1.0, "the test state should make go's outcome depend on mu"
     assert decision.chosen == int(np.argmin(expected))
 

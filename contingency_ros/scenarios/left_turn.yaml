@@ -64,3 +64,5 @@ belief:
 planner:
   samples: 200                           # M
   horizon_decisions: 20                  # rollouts end at episode end or after 10 s
+  break_ties_by_progress: true           # equally safe policies: the one that clears the zone
+                                         # soonest (false: the first, pi*, as Algorithm 2 reads)
