@@ -52,6 +52,8 @@ def flatten(data: dict[str, Any], prefix: str = "") -> dict[str, Any]:
 def fmt_value(v: Any) -> str:
     if isinstance(v, (list, tuple)):
         return "[" + ", ".join(fmt_value(x) for x in v) + "]"
+    if isinstance(v, bool):
+        return "true" if v else "false"     # as YAML writes it
     if isinstance(v, float):
         return f"{v:g}" if abs(v) >= 1e-3 or v == 0.0 else f"{v:.3e}"
     return str(v)

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Regenerates every figure of docs/results.md from the shipped models (about 1.5 minutes here, after training).
+# Regenerates every figure of docs/results.md from the shipped models (about 2 minutes here, after training).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup_env.sh
@@ -7,6 +7,9 @@ out=docs/results
 mkdir -p "$out"
 ev=.venv/bin/contingency-eval
 $ev --json "$out/table1.json" | tee "$out/table1.md"
+$ev --seeds 10 11 12 13 --json "$out/validation.json" | tee "$out/validation.md"
+$ev --set planner.break_ties_by_progress=false --controllers hcontrol hcontrol_rbinit \
+    --json "$out/ties_to_pi_star.json" | tee "$out/ties_to_pi_star.md"
 $ev --set targets.count=12 --json "$out/more_targets.json" | tee "$out/more_targets.md"
 $ev --set targets.desired_speed_min_mps=10 --set targets.desired_speed_max_mps=12 \
     --json "$out/faster_targets.json" | tee "$out/faster_targets.md"

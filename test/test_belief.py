@@ -31,7 +31,10 @@ def make_state(ego_s: float, ego_v: float, d: list[float], behaviour: list[int],
 
 
 # Target 0 in the yield range, targets 1.. far beyond it (not reacting within one decision).
-D_NEAR_AND_FAR = [15.0, 60.0, 75.0, 90.0, 105.0, 120.0, 135.0, 150.0]
+# One target in the cooperative yield range, the others beyond it (they behave alike under
+# both behaviours).
+_YIELD_RANGE_M = load_scenario().targets.cooperative.yield_range_m
+D_NEAR_AND_FAR = [15.0] + [_YIELD_RANGE_M + 5.0 + 15.0 * k for k in range(N - 1)]
 HOLD = 3   # action index of 0 m/s^2 in the packaged scenario
 
 

@@ -172,7 +172,7 @@ def test_cooperative_targets_slow_for_an_approaching_ego_but_never_stop(
         sim_halted_ego_triggers: Simulator) -> None:
     sim = sim_halted_ego_triggers
     coop = sim.scenario.targets.cooperative
-    base = initial(sim, 3, 200, p_aggressive=0.0)
+    base = initial(sim, 3, 600, p_aggressive=0.0)
     near = rollout(sim, held_at(base, sim.table.zone_enter_s_m - 2.0))
     far = rollout(sim, held_at(base, 0.0))
     assert not near.collided.any()
