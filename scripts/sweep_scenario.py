@@ -30,10 +30,9 @@ import yaml
 from tqdm import tqdm
 
 from contingency_ros.checkpoint import CheckpointError
+from contingency_ros.cli.demo import DEFAULT_MODELS
 from contingency_ros.evaluation import CONTROLLERS, EvalSpec, default_jobs, evaluate
 from contingency_ros.scenario import ScenarioError, load_scenario
-
-DEFAULT_MODELS = Path(__file__).resolve().parent.parent / "models"
 
 
 def parse_grid(items: list[str]) -> dict[str, list[Any]]:
