@@ -48,13 +48,16 @@ class RolloutResult:
 
     def collision_rates(self) -> NDArray[np.float64]:
         """Weighted collision rate [P], clipped against float round-off past 1."""
-        rates = self.collided.astype(np.float64) @ self.weights / self.weights.sum()
-        return np.clip(rates, 0.0, 1.0)
+        return np.clip(self._weighted_mean(self.collided), 0.0, 1.0)
 
     def expected_clear_decisions(self) -> NDArray[np.float64]:
         """Weighted mean [P] of ``clear_decisions``: how soon each policy gets the ego past
         the conflict zone (a rollout that collides or never clears it counts the horizon)."""
-        return self.clear_decisions.astype(np.float64) @ self.weights / self.weights.sum()
+        return self._weighted_mean(self.clear_decisions)
+
+    def _weighted_mean(self, per_rollout: NDArray[np.generic]) -> NDArray[np.float64]:
+        """[P] mean over the configurations of a [P, S] array, with their weights."""
+        return per_rollout.astype(np.float64) @ self.weights / self.weights.sum()
 
 
 def merge_configurations(mu: NDArray[np.int8], weights: NDArray[np.float64],
