@@ -41,8 +41,9 @@ import torch
 from tqdm import tqdm as _tqdm
 
 from contingency_ros.belief import Belief, sample_configurations, update_belief
+from contingency_ros.greedy_policy import GreedyQPolicy
 from contingency_ros.planner import ContingencyPlanner, Policy
-from contingency_ros.qnetwork import GreedyQPolicy, QNetwork
+from contingency_ros.qnetwork import QNetwork
 from contingency_ros.scenario import load_scenario
 from contingency_ros.scripted import GapAcceptancePolicy
 from contingency_ros.simulator import SimState, Simulator

@@ -5,25 +5,33 @@ the observation layout and action set the network was trained with, the network 
 scenario digest, the training configuration, the seed, and the SHA-256 of the weights. Loading
 verifies all of it against the scenario in use and refuses a mismatch with a message that says
 what differs.
+
+Loading needs numpy and safetensors only, not torch (a policy node starts without paying for
+it). Only ``save_policy`` (given training's torch network) and ``PolicyCheckpoint.network``
+touch torch.
 """
 
 from __future__ import annotations
 
 import hashlib
+import itertools
 import json
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import torch
+from numpy.typing import NDArray
 from safetensors import SafetensorError
-from safetensors.torch import load as load_safetensors_bytes
-from safetensors.torch import save as save_safetensors_bytes
+from safetensors.numpy import load as load_safetensors_bytes
+from safetensors.numpy import save as save_safetensors_bytes
 
-from .qnetwork import GreedyQPolicy, QNetwork, linear_weights
+from .greedy_policy import GreedyQPolicy, as_array, linear_weights
 from .scenario import Scenario
+
+if TYPE_CHECKING:
+    from .qnetwork import QNetwork
 
 FORMAT = "contingency_ros.policy/1"
 ROLES = ("optimal", "contingency", "other")
@@ -45,22 +53,50 @@ def observation_layout(scenario: Scenario) -> dict[str, Any]:
     }
 
 
-def weights_digest(tensors: Mapping[str, torch.Tensor]) -> str:
-    """SHA-256 over tensor names, dtypes, shapes and bytes, in name order."""
+def weights_digest(tensors: Mapping[str, Any]) -> str:
+    """SHA-256 over tensor names, dtypes, shapes and bytes, in name order. Tensors are numpy
+    arrays or torch tensors; a dtype is hashed under its torch name (``torch.float32``), as the
+    first checkpoints were, so every digest written so far still verifies."""
     h = hashlib.sha256()
     for name in sorted(tensors):
-        t = tensors[name].detach().cpu().contiguous()
+        a = np.ascontiguousarray(as_array(tensors[name]))
         h.update(name.encode())
-        h.update(str(t.dtype).encode())
-        h.update(str(tuple(t.shape)).encode())
-        h.update(t.numpy().tobytes())
+        h.update(f"torch.{a.dtype.name}".encode())
+        h.update(str(tuple(a.shape)).encode())
+        h.update(a.tobytes())
     return h.hexdigest()
+
+
+def network_shape_errors(network: Mapping[str, Any], weights: Mapping[str, NDArray[Any]],
+                         ) -> list[str]:
+    """What keeps ``weights`` from being the declared ReLU MLP (``QNetwork``'s naming:
+    ``layers.<2k>.weight`` [out, in] and ``layers.<2k>.bias`` [out], float32); empty if
+    nothing."""
+    try:
+        sizes = [int(network["observation_size"]), *(int(h) for h in network["hidden_sizes"]),
+                 int(network["n_actions"])]
+    except (KeyError, TypeError, ValueError) as exc:
+        return [f"the network description is incomplete ({exc!r})"]
+    want: dict[str, tuple[int, ...]] = {}
+    for k, (i, o) in enumerate(itertools.pairwise(sizes)):
+        want[f"layers.{2 * k}.weight"] = (o, i)
+        want[f"layers.{2 * k}.bias"] = (o,)
+    errors = [f"missing {n}" for n in want if n not in weights]
+    errors += [f"unexpected {n}" for n in weights if n not in want]
+    for n, shape in want.items():
+        if n in weights:
+            a = weights[n]
+            if tuple(a.shape) != shape:
+                errors.append(f"{n} has shape {list(a.shape)}, expected {list(shape)}")
+            if a.dtype != np.float32:
+                errors.append(f"{n} is {a.dtype}, expected float32")
+    return errors
 
 
 @dataclass(frozen=True)
 class PolicyCheckpoint:
     metadata: dict[str, Any]
-    state_dict: dict[str, torch.Tensor]
+    weights: dict[str, NDArray[np.float32]]     # QNetwork's naming, numpy
 
     @property
     def name(self) -> str:
@@ -75,14 +111,18 @@ class PolicyCheckpoint:
         return str(self.metadata["weights_sha256"])
 
     def network(self) -> QNetwork:
+        """The torch network (imports torch): for training and for checks against it."""
+        import torch
+
+        from .qnetwork import QNetwork
         m = self.metadata["network"]
         net = QNetwork(int(m["observation_size"]), int(m["n_actions"]),
                        tuple(int(h) for h in m["hidden_sizes"]))
-        net.load_state_dict(self.state_dict)
+        net.load_state_dict({k: torch.from_numpy(v.copy()) for k, v in self.weights.items()})
         return net
 
     def policy(self) -> GreedyQPolicy:
-        return GreedyQPolicy(linear_weights(self.state_dict))
+        return GreedyQPolicy(linear_weights(self.weights))
 
 
 def save_policy(path: str | Path, net: QNetwork, *, name: str, role: str, scenario: Scenario,
@@ -92,7 +132,7 @@ def save_policy(path: str | Path, net: QNetwork, *, name: str, role: str, scenar
     if role not in ROLES:
         raise ValueError(f"role must be one of {ROLES}, got {role!r}")
     weights_path = Path(path).with_suffix(".safetensors")
-    tensors = {k: v.detach().cpu().contiguous() for k, v in net.state_dict().items()}
+    tensors = {k: np.ascontiguousarray(as_array(v)) for k, v in net.state_dict().items()}
     metadata = {
         "format": FORMAT,
         "name": name,
@@ -132,7 +172,7 @@ def decode_checkpoint(weights: bytes, metadata_text: str, scenario: Scenario | N
         raise CheckpointError(f"{source}: role {meta['role']!r} is not one of {ROLES}")
     try:
         tensors = load_safetensors_bytes(weights)
-    except (SafetensorError, ValueError, RuntimeError) as exc:
+    except (SafetensorError, ValueError, RuntimeError, TypeError) as exc:
         raise CheckpointError(f"{source}: weights are not a valid safetensors file ({exc})") \
             from exc
     digest = weights_digest(tensors)
@@ -152,14 +192,13 @@ def decode_checkpoint(weights: bytes, metadata_text: str, scenario: Scenario | N
             raise CheckpointError(f"{source}: trained on scenario {meta['scenario_sha256'][:12]}"
                                   f"..., the scenario in use is {scenario.digest()[:12]}...; "
                                   "retrain, or allow another scenario explicitly")
-    ckpt = PolicyCheckpoint(meta, dict(tensors))
-    try:
-        net = ckpt.network()
-    except (RuntimeError, KeyError, ValueError) as exc:
+    if not isinstance(meta["network"], dict) or meta["network"].get("type") != "mlp_relu":
+        raise CheckpointError(f"{source}: network {meta['network']!r} is not an 'mlp_relu'")
+    errors = network_shape_errors(meta["network"], tensors)
+    if errors:
         raise CheckpointError(f"{source}: weights do not fit the declared network "
-                              f"{meta['network']} ({exc})") from exc
-    del net
-    return ckpt
+                              f"{meta['network']}: {'; '.join(errors)}")
+    return PolicyCheckpoint(meta, dict(tensors))
 
 
 def load_checkpoint(path: str | Path, scenario: Scenario | None,
@@ -183,7 +222,9 @@ def load_policy(path: str | Path, scenario: Scenario | None,
 
 
 def q_values_match(ckpt: PolicyCheckpoint, obs: np.ndarray) -> bool:
-    """The numpy policy and the torch network agree on ``obs`` (used by tests/nodes)."""
+    """The numpy policy and the torch network agree on ``obs`` (imports torch; for tests)."""
+    import torch
+
     with torch.no_grad():
         q_torch = ckpt.network()(torch.as_tensor(obs, dtype=torch.float32)).numpy()
     return bool(np.allclose(ckpt.policy().q_values(obs), q_torch, atol=1e-4))

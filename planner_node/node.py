@@ -65,7 +65,7 @@ from contingency_ros.scripted import SafeFallbackPolicy
 from contingency_ros.simulator import Simulator
 
 if TYPE_CHECKING:
-    from contingency_ros.qnetwork import GreedyQPolicy
+    from contingency_ros.greedy_policy import GreedyQPolicy
 
 ROLE_ORDER = {"optimal": 0, "contingency": 1, "other": 2}
 KEEP_LABELS = 8     # served actions / observations kept per policy, newest labels

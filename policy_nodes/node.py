@@ -25,6 +25,7 @@ from rclpy.parameter import Parameter
 from rclpy.serialization import serialize_message
 from std_msgs.msg import Float32MultiArray, String, UInt8MultiArray
 
+from contingency_ros.checkpoint import ROLES, CheckpointError, PolicyCheckpoint, decode_checkpoint
 from contingency_ros.ros import paths, qos, topics
 from contingency_ros.ros.convert import (
     MessageError,
@@ -46,10 +47,8 @@ from contingency_ros.ros.topics import Label
 from contingency_ros.scenario import Scenario
 
 if TYPE_CHECKING:
-    from contingency_ros.checkpoint import PolicyCheckpoint
-    from contingency_ros.qnetwork import GreedyQPolicy
+    from contingency_ros.greedy_policy import GreedyQPolicy
 
-ROLES = ("optimal", "contingency", "other")   # as contingency_ros.checkpoint.ROLES
 
 
 @dataclass(frozen=True)
@@ -63,8 +62,6 @@ class Loaded:
 def load(path_text: str, scenario: Scenario, allow_other_scenario: bool) -> Loaded:
     """Read and verify a checkpoint (``<path>.safetensors`` + ``<path>.json``); raises
     CheckpointError with the reason."""
-    from contingency_ros.checkpoint import CheckpointError, decode_checkpoint
-
     path = paths.resolve(path_text, ("", ".safetensors"))
     if path is None:
         raise CheckpointError(f"checkpoint {path_text!r} not found (looked in "
@@ -94,8 +91,6 @@ class PolicyNode(Node):
         self.scenario = scenario_parameter(self.scenario_path)
         self.obs_size = self.scenario.observation.size
         self.n_actions = len(self.scenario.ego.accelerations_mps2)
-        from contingency_ros.checkpoint import CheckpointError
-
         try:
             self.loaded = load(self.checkpoint_path, self.scenario, self.allow_other_scenario)
         except CheckpointError as exc:
@@ -162,8 +157,6 @@ class PolicyNode(Node):
             raise ParameterError("parameter 'checkpoint' is required (e.g. models/pi_star)")
 
     def _validate_change(self, params: list[Parameter]) -> SetParametersResult:
-        from contingency_ros.checkpoint import CheckpointError
-
         for p in params:
             if p.name == "checkpoint":
                 try:

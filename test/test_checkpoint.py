@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 import struct
+import subprocess
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -20,9 +22,11 @@ from contingency_ros.checkpoint import (
     save_policy,
     weights_digest,
 )
-from contingency_ros.qnetwork import GreedyQPolicy, QNetwork
+from contingency_ros.greedy_policy import GreedyQPolicy
+from contingency_ros.qnetwork import QNetwork
 from contingency_ros.scenario import Scenario
 
+MODELS = Path(__file__).resolve().parents[1] / "models"
 TRAINING = {"total_steps": 123, "learning_rate": 0.001, "hidden_sizes": [32, 16]}
 
 
@@ -61,7 +65,7 @@ def test_round_trip(saved: Path, net: QNetwork, scenario: Scenario) -> None:
     np.testing.assert_array_equal(pol(obs), q.argmax(axis=1))
     assert q_values_match(ckpt, obs)
     for k, v in net.state_dict().items():
-        assert torch.equal(ckpt.state_dict[k], v)
+        np.testing.assert_array_equal(ckpt.weights[k], v.numpy())
     # Without a scenario the file is still verified (digest), only the fit is not checked.
     assert load_checkpoint(saved, None).digest == ckpt.digest
 
@@ -176,6 +180,42 @@ def test_refuses_other_network_shape(saved: Path, scenario: Scenario) -> None:
     edit_metadata(saved, lambda m: m["network"].update(hidden_sizes=[64, 64]))
     with pytest.raises(CheckpointError, match="do not fit"):
         load_checkpoint(saved, scenario)
+
+
+@pytest.mark.parametrize(("change", "why"), [
+    (lambda m: m["network"].update(n_actions=5), "shape"),
+    (lambda m: m["network"].update(hidden_sizes=[32]), "unexpected layers.4.weight"),
+    (lambda m: m["network"].update(hidden_sizes=[32, 16, 8]), "missing layers.6.weight"),
+    (lambda m: m["network"].update(type="transformer"), "not an 'mlp_relu'"),
+    (lambda m: m["network"].pop("hidden_sizes"), "incomplete"),
+])
+def test_network_mismatch_names_what_differs(saved: Path, scenario: Scenario,
+                                             change: Any, why: str) -> None:
+    edit_metadata(saved, change)
+    with pytest.raises(CheckpointError, match=why):
+        load_checkpoint(saved, scenario)
+
+
+def test_loading_needs_no_torch(saved: Path) -> None:
+    """A policy node loads and runs a checkpoint without importing torch (its import costs
+    a second or more at every start)."""
+    code = ("import sys; from contingency_ros.checkpoint import load_policy; "
+            f"p = load_policy({str(saved)!r}, None); "
+            "import numpy as np; print(p(np.zeros((3, p.observation_size), np.float32))); "
+            "print('torch' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True, timeout=120).stdout.split("\n")
+    assert out[-2] == "False", out
+
+
+@pytest.mark.parametrize("name", ["pi_star", "pi1", "pi1_rbinit"])
+def test_shipped_digests_verify(name: str) -> None:
+    """The digest is the one written when the models were trained (dtypes hashed under their
+    torch names), recomputed here from numpy arrays."""
+    ckpt = load_checkpoint(MODELS / f"{name}.safetensors", None)
+    assert weights_digest(ckpt.weights) == ckpt.digest
+    assert weights_digest({k: torch.from_numpy(v) for k, v in ckpt.weights.items()}) \
+        == ckpt.digest
 
 
 def test_refuses_other_scenario_unless_allowed(saved: Path, scenario: Scenario) -> None:

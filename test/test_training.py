@@ -176,7 +176,7 @@ def test_run_training_writes_checkpoints_and_curves(
         ckpt = load_checkpoint(out / f"{name}.safetensors", scenario)
         assert (ckpt.name, ckpt.role) == (name, roles[name])
         for k, v in actor.learner.online.state_dict().items():
-            assert torch.equal(ckpt.state_dict[k], v)
+            np.testing.assert_array_equal(ckpt.weights[k], v.numpy())
         meta = json.loads((out / f"{name}.json").read_text())
         want = json.loads(json.dumps(dataclasses.asdict(TINY)))
         assert {k: meta["training"][k] for k in want} == want

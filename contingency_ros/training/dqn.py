@@ -15,7 +15,8 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
-from ..qnetwork import GreedyQPolicy, QNetwork
+from ..greedy_policy import GreedyQPolicy
+from ..qnetwork import QNetwork
 from .mlp import Adam, NumpyMLP, clip_grad_norm
 from .replay import ReplayBuffer, Transitions
 

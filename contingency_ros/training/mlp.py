@@ -20,7 +20,8 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
-from ..qnetwork import QNetwork, relu_mlp_forward
+from ..greedy_policy import relu_mlp_forward
+from ..qnetwork import QNetwork
 
 F32 = NDArray[np.float32]
 
