@@ -70,9 +70,10 @@ class TrainConfig:
         "fraction of a learner's steps over which epsilon decays linearly"))
     alpha: float = field(default=3.0, metadata=_h("trajectory penalty weight alpha (eq. 4)"))
     delta: float = field(default=0.1, metadata=_h("trajectory penalty offset delta (eq. 4)"))
-    penalty_bins: int = field(default=3, metadata=_h(
-        "histogram cells of the ego-speed density over [0, v_max]: 3 cells of 3 m/s are "
-        "speed regimes (slow, moderate, fast), so being different means another regime"))
+    penalty_bins: int = field(default=10, metadata=_h(
+        "histogram cells of the ego-speed density over [0, v_max] (10: cells of 0.9 m/s; "
+        "3, the choice until session 4, makes being different mean another speed regime: "
+        "slow, moderate, fast; see docs/results.md)"))
     penalty_phase: str = field(default="approach", metadata=_h(
         "which ego speeds phi counts: 'approach' (only while the ego has not passed the "
         "intersection, for pi1 and for pi*'s reference samples alike: the part of the drive a "
