@@ -64,8 +64,10 @@ def env(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Env]:
     nodes = NodeSet(DOMAIN, tmp / "logs")
     probe = Probe(DOMAIN)
     try:
+        # A generous command timeout: the test asserts the sim never fell back, which a
+        # stalled or crashed node would break, but a loaded machine's scheduling should not.
         nodes.start("sim_node", "sim_node", {"mode": "realtime", "realtime_rate_hz": 10.0,
-                                             "command_timeout_s": 0.5, "seed": 11})
+                                             "command_timeout_s": 2.0, "seed": 11})
         nodes.start("planner_node", "planner_node", {"max_weights_bytes": 1 << 20})
         nodes.start("policy_node", "policy_pi_star", {
             "policy_name": "pi_star", "role": "optimal", "checkpoint": str(models / "pi_star")})

@@ -37,6 +37,7 @@ if TYPE_CHECKING:
     from ..ros.processes import NodeProcess
 
 DEFAULT_CONFIG = "config/stack.yaml"
+DECISION_GRACE_S = 2.0   # wall s an ended episode waits for its last /planner/decision messages
 
 
 class StackError(RuntimeError):
@@ -246,19 +247,15 @@ class Stack:
         n = self.args.episodes
         printed: set[int] = set()
         end_wall = time.monotonic() + self.args.timeout if self.args.timeout else math.inf
-        last_end = time.monotonic()
 
         def finished() -> bool:
-            nonlocal last_end
             for k in sorted(m.episodes):
                 rec = m.episodes[k]
                 if k in printed or rec.end is None:
                     continue
-                # Wait (briefly) for the planner's last decision messages of the episode.
-                if not rec.complete and time.monotonic() - last_end < 1.0:
+                if not rec.ready(time.monotonic(), DECISION_GRACE_S):
                     break
                 printed.add(k)
-                last_end = time.monotonic()
                 if not self.args.quiet:
                     print(_format_episode(rec), flush=True)
             return bool(n) and len(printed) >= n

@@ -34,11 +34,21 @@ class EpisodeRecord:
     end: dict[str, Any] | None = None
     chosen: dict[int, str] = field(default_factory=dict)      # decision index -> policy name
     sources: Counter[str] = field(default_factory=Counter)
+    end_received_s: float | None = None     # monotonic time the end event arrived
 
     @property
     def complete(self) -> bool:
         """Ended, and every decision's message has arrived."""
         return self.end is not None and len(self.chosen) >= int(self.end["steps"])
+
+    def ready(self, now_s: float, grace_s: float) -> bool:
+        """Ended, and complete or ``grace_s`` past its end event (decision messages travel on
+        another topic and may arrive after the sim's end event; a lost one is not waited for
+        forever)."""
+        if self.end is None:
+            return False
+        received = self.end_received_s if self.end_received_s is not None else now_s
+        return self.complete or now_s - received >= grace_s
 
     @property
     def chosen_sequence(self) -> list[str]:
@@ -95,6 +105,7 @@ class StackMonitor(Node):
             rec.seed, rec.mu = event.get("seed"), event.get("mu")
         elif event["event"] == "end":
             rec.end = event
+            rec.end_received_s = time.monotonic()
 
     def _on_decision(self, msg: String) -> None:
         try:
