@@ -17,4 +17,6 @@ $ev --set targets.desired_speed_min_mps=6 --set targets.desired_speed_max_mps=8 
     --json "$out/slower_targets.json" | tee "$out/slower_targets.md"
 $ev --set observation.target_speed_noise_std_mps=0.5 \
     --json "$out/speed_noise.json" | tee "$out/speed_noise.md"
+$ev --set observation.target_speed_noise_std_mps=0.5 --set belief.speed_tolerance_mps=1.0 \
+    --json "$out/speed_noise_tolerance.json" | tee "$out/speed_noise_tolerance.md"
 cp models/training_curves.png docs/img/training_curves.png
