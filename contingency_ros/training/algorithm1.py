@@ -72,8 +72,8 @@ class TrainConfig:
     delta: float = field(default=0.1, metadata=_h("trajectory penalty offset delta (eq. 4)"))
     penalty_bins: int = field(default=10, metadata=_h(
         "histogram cells of the ego-speed density over [0, v_max] (10: cells of 0.9 m/s; "
-        "3, the choice until session 4, makes being different mean another speed regime: "
-        "slow, moderate, fast; see docs/results.md)"))
+        "3, the earlier default, makes being different mean another speed regime: slow, "
+        "moderate, fast; docs/results.md compares them)"))
     penalty_phase: str = field(default="approach", metadata=_h(
         "which ego speeds phi counts: 'approach' (only while the ego has not passed the "
         "intersection, for pi1 and for pi*'s reference samples alike: the part of the drive a "
