@@ -142,7 +142,7 @@ def test_train_config_refuses_bad_values_naming_the_field(name: str, value: Any)
         TrainConfig(**{**base, name: value})
 
 
-# Library bugs (reported, not fixed here): these values are accepted by TrainConfig.
+# Values TrainConfig once accepted, with what they did then; each is now refused by name.
 UNCHECKED = [
     pytest.param("max_grad_norm", -1.0, id="max_grad_norm<0 (clip_grad_norm_ flips the "
                                            "gradient: ascent)"),
