@@ -172,6 +172,9 @@ def decode_checkpoint(weights: bytes, metadata_text: str, scenario: Scenario | N
         raise CheckpointError(f"{source}: role {meta['role']!r} is not one of {ROLES}")
     try:
         tensors = load_safetensors_bytes(weights)
+    except KeyError as exc:        # safetensors.numpy has no array type for it (BF16, F8...)
+        raise CheckpointError(f"{source}: weights hold a tensor dtype {exc} that a policy "
+                              "cannot use (expected F32)") from exc
     except (SafetensorError, ValueError, RuntimeError, TypeError) as exc:
         raise CheckpointError(f"{source}: weights are not a valid safetensors file ({exc})") \
             from exc

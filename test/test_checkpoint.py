@@ -196,6 +196,19 @@ def test_network_mismatch_names_what_differs(saved: Path, scenario: Scenario,
         load_checkpoint(saved, scenario)
 
 
+@pytest.mark.parametrize(("dtype", "why"), [(torch.bfloat16, "dtype 'BF16'"),
+                                             (torch.float64, "is float64, expected float32")])
+def test_refuses_weights_of_another_dtype(saved: Path, scenario: Scenario, net: QNetwork,
+                                          dtype: torch.dtype, why: str) -> None:
+    from safetensors.torch import save
+    tensors = {k: v.detach().to(dtype) for k, v in net.state_dict().items()}
+    saved.write_bytes(save(tensors))
+    edit_metadata(saved, lambda m: m.update(weights_sha256=weights_digest(tensors)
+                                            if dtype != torch.bfloat16 else "0" * 64))
+    with pytest.raises(CheckpointError, match=why):
+        load_checkpoint(saved, scenario)
+
+
 def test_loading_needs_no_torch(saved: Path) -> None:
     """A policy node loads and runs a checkpoint without importing torch (its import costs
     a second or more at every start)."""
