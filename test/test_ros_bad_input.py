@@ -13,7 +13,9 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+import torch
 from geometry_msgs.msg import AccelStamped
+from safetensors.torch import save as safetensors_save
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float32MultiArray, MultiArrayDimension, String
 
@@ -169,8 +171,11 @@ def test_weights_failing_digest_and_oversize_weights_are_refused(env: Env) -> No
     since = time.monotonic()
     meta = json.loads((env.models / "pi_star.json").read_text())
     other_weights = (env.models / "pi1_rbinit.safetensors").read_bytes()
+    # "bf16": a valid safetensors file whose dtype numpy (and so a policy) cannot hold.
+    bf16 = safetensors_save({"layers.0.weight": torch.zeros(64, OBS_SIZE, dtype=torch.bfloat16)})
     # "forged": pi_star's metadata and digest, pi1's weights claiming to be pi_star's.
-    for name, weights in (("forged", other_weights), ("huge", b"\0" * (2 << 20))):
+    for name, weights in (("forged", other_weights), ("huge", b"\0" * (2 << 20)),
+                          ("bf16", bf16)):
         desc = {"name": name, "role": "contingency", "weights_sha256": meta["weights_sha256"],
                 "metadata": meta, "since_wall_s": time.time()}
         env.probe.publish(json_msg(desc), topics.policy_topic(name, "description"), qos.LATCHED,
@@ -180,10 +185,11 @@ def test_weights_failing_digest_and_oversize_weights_are_refused(env: Env) -> No
         # Alive: only the weights can be the reason for refusing it.
         env.probe.publisher(Float32MultiArray, topics.policy_topic(name, "action"),
                             qos.action_publisher())
-    got = env.expect("planner_node", "refused_weights", 2, since, timeout_s=30.0)
+    got = env.expect("planner_node", "refused_weights", 3, since, timeout_s=30.0)
     texts = " | ".join(s.message for s in got)
     assert "digest" in texts and "forged" in texts, texts
     assert "more than the limit" in texts, texts
+    assert "dtype 'BF16'" in texts, texts
 
     def listed() -> dict:
         return {p["name"]: p for p in (env.probe.monitor.policies or {}).get("policies", [])}
