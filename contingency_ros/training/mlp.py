@@ -20,7 +20,7 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
-from ..greedy_policy import relu_mlp_forward
+from ..greedy_policy import linear_weights, relu_mlp_forward
 from ..qnetwork import QNetwork
 
 F32 = NDArray[np.float32]
@@ -57,9 +57,13 @@ class NumpyMLP:
         return mlp
 
     def load_state_dict(self, state: dict[str, torch.Tensor]) -> None:
-        for k, (w, b) in enumerate(self.layers):
-            w[...] = state[f"layers.{2 * k}.weight"].detach().cpu().numpy().T
-            b[...] = state[f"layers.{2 * k}.bias"].detach().cpu().numpy()
+        given = linear_weights(state)
+        if len(given) != len(self.layers):
+            raise ValueError(f"state dict has {len(given)} linear layers, the MLP "
+                             f"{len(self.layers)}")
+        for (w, b), (w_given, b_given) in zip(self.layers, given, strict=True):
+            w[...] = w_given
+            b[...] = b_given
 
     def state_dict(self) -> dict[str, torch.Tensor]:
         """The weights in ``QNetwork``'s naming and layout (torch tensors, copies)."""
