@@ -45,6 +45,39 @@ def _pack(what: str, order: tuple[str, ...], values: dict[str, float]) -> np.nda
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
+def ego_approaches(s: float, v: float, params: np.ndarray) -> bool:
+    """"The ego approaches the intersection", as a cooperative driver sees it: within the
+    trigger distance of the conflict point, not yet past the zone, and moving at least the
+    speed floor."""
+    conflict_s, zone_exit_s, coop_trigger, coop_ego_min_speed = (
+        params[5], params[6], params[7], params[8])
+    return (conflict_s - s <= coop_trigger) and (s < zone_exit_s) and (v >= coop_ego_min_speed)
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def in_yield_window(d: float, params: np.ndarray) -> bool:
+    """A target at distance ``d`` yields (if cooperative and the ego approaches): nearer than
+    the yield range and not yet committed."""
+    coop_range, coop_commit = params[9], params[10]
+    return d > coop_commit and d < coop_range
+
+
+@numba.njit(cache=True, nogil=True)
+def yielding_kernel(
+    ego_s: np.ndarray, ego_v: np.ndarray, tgt_d: np.ndarray, behaviour: np.ndarray,
+    out: np.ndarray,                                 # [B, N] bool out
+    params: np.ndarray,                              # see ``pack_step_params``
+) -> None:
+    """Which cooperative targets yield to the ego in the given state (``advance_env``'s
+    condition, evaluated outside a step: drawing, tests)."""
+    for b in range(tgt_d.shape[0]):
+        approaching = ego_approaches(ego_s[b], ego_v[b], params)
+        for i in range(tgt_d.shape[1]):
+            out[b, i] = approaching and behaviour[b, i] == 0 and in_yield_window(tgt_d[b, i],
+                                                                                 params)
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
 def advance_env(
     b: int, ego_s: np.ndarray, ego_v: np.ndarray, tgt_d: np.ndarray, tgt_v: np.ndarray,
     tgt_v_desired: np.ndarray, behaviour: np.ndarray, ego_accel: float,
@@ -59,12 +92,10 @@ def advance_env(
     motion (a cooperative driver's yield condition held, or its speed floor bit). The decision
     is the same for every assignment of behaviours that agrees on the sensitive targets: the
     planner's rollouts that differ only there share it (``rollouts.py``)."""
-    (table_ds, substeps_f, dt, ego_v_max, length, conflict_s, zone_exit_s, coop_trigger,
-     coop_ego_min_speed, coop_range, coop_commit, coop_speed, coop_decel, idm_a, idm_b_sqrt2,
+    (table_ds, substeps_f, dt, ego_v_max, length, coop_speed, coop_decel, idm_a, idm_b_sqrt2,
      idm_b_max, idm_T, idm_s0, idm_delta) = (
-        params[0], params[1], params[2], params[3], params[4], params[5], params[6], params[7],
-        params[8], params[9], params[10], params[11], params[12], params[13], params[14],
-        params[15], params[16], params[17], params[18])
+        params[0], params[1], params[2], params[3], params[4], params[11], params[12],
+        params[13], params[14], params[15], params[16], params[17], params[18])
     substeps = int(substeps_f)
     n_tgt = tgt_d.shape[1]
     n_cells = table_lo.shape[0]
@@ -82,14 +113,13 @@ def advance_env(
         s = ego_s[b] + 0.5 * (v0 + v1) * dt
         ego_s[b] = s
         ego_v[b] = v1
-        approaching = (conflict_s - s <= coop_trigger) and (s < zone_exit_s) and (
-            v1 >= coop_ego_min_speed)
+        approaching = ego_approaches(s, v1, params)
         # Targets: IDM accelerations from the current state, then integrate.
         for i in range(n_tgt):
             d = tgt_d[b, i]
             v = tgt_v[b, i]
             v0_eff = tgt_v_desired[b, i]
-            if approaching and d > coop_commit and d < coop_range:
+            if approaching and in_yield_window(d, params):
                 sensitive[i] = True
                 if behaviour[b, i] == 0:
                     v0_eff = coop_speed

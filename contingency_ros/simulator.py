@@ -28,6 +28,7 @@ from .dynamics import (
     pack_observation_params,
     pack_step_params,
     step_kernel,
+    yielding_kernel,
 )
 from .geometry import ConflictTable, EgoPath
 from .scenario import Scenario
@@ -181,13 +182,10 @@ class Simulator:
     # ----------------------------------------------------------------------------- dynamics
     def cooperative_yielding(self, state: SimState) -> BoolArray:
         """[B, N] which cooperative targets are yielding to the ego right now."""
-        coop = self.scenario.targets.cooperative
-        ego_to_conflict = self.path.conflict_s_m - state.ego_s_m
-        approaching = (ego_to_conflict <= coop.ego_trigger_distance_m) & (
-            state.ego_s_m < self.table.zone_exit_s_m) & (state.ego_v_mps >= coop.ego_min_speed_mps)
-        d = state.target_d_m
-        in_range = (d > coop.commit_distance_m) & (d < coop.yield_range_m)
-        return (state.behaviour == COOPERATIVE) & in_range & approaching[:, None]
+        out = np.empty(state.target_d_m.shape, dtype=bool)
+        yielding_kernel(state.ego_s_m, state.ego_v_mps, state.target_d_m, state.behaviour, out,
+                        self.step_params)
+        return out
 
     def step(self, state: SimState, action: NDArray[np.integer],
              active: BoolArray | None = None) -> StepOutcome:
