@@ -36,6 +36,9 @@ def make_state(ego_s: float, ego_v: float, d: list[float], behaviour: list[int],
 _YIELD_RANGE_M = load_scenario().targets.cooperative.yield_range_m
 D_NEAR_AND_FAR = [15.0] + [_YIELD_RANGE_M + 5.0 + 15.0 * k for k in range(N - 1)]
 HOLD = 3   # action index of 0 m/s^2 in the packaged scenario
+# An ego moving fast enough to be taken as turning (above the cooperative speed floor); the
+# states where nothing should be learnt hold the ego still at the start instead.
+APPROACH_V_MPS = load_scenario().targets.cooperative.ego_min_speed_mps + 1.0
 
 
 def approaching_ego_s(sim: Simulator) -> float:
@@ -94,7 +97,7 @@ def test_cooperative_target_that_yields_loses_aggressive(sim: Simulator,
                                                          truth_visible: bool) -> None:
     behaviour = [COOPERATIVE, COOPERATIVE, AGGRESSIVE, COOPERATIVE,
                  AGGRESSIVE, COOPERATIVE, AGGRESSIVE, AGGRESSIVE]
-    previous = make_state(approaching_ego_s(sim), 4.0, D_NEAR_AND_FAR, behaviour)
+    previous = make_state(approaching_ego_s(sim), APPROACH_V_MPS, D_NEAR_AND_FAR, behaviour)
     assert sim.cooperative_yielding(previous)[0, 0]
     observed = one_decision(sim, previous, HOLD)
     assert observed.target_v_mps[0, 0] < 9.0 - 1.0, "the cooperative target really slowed"
@@ -118,7 +121,7 @@ def test_cooperative_target_that_yields_loses_aggressive(sim: Simulator,
 
 def test_aggressive_target_that_does_not_yield_loses_cooperative(sim: Simulator) -> None:
     behaviour = [AGGRESSIVE] + [COOPERATIVE] * (N - 1)
-    previous = make_state(approaching_ego_s(sim), 4.0, D_NEAR_AND_FAR, behaviour)
+    previous = make_state(approaching_ego_s(sim), APPROACH_V_MPS, D_NEAR_AND_FAR, behaviour)
     observed = one_decision(sim, previous, HOLD)
     update = update_belief(sim, Belief.uniform(N), hide_truth(previous), HOLD,
                            hide_truth(observed))
@@ -128,10 +131,11 @@ def test_aggressive_target_that_does_not_yield_loses_cooperative(sim: Simulator)
 
 
 def test_nothing_is_learnt_while_the_ego_is_far(sim: Simulator) -> None:
-    """Targets in the yield range but the ego not approaching: both behaviours fit."""
+    """Targets in the yield range but the ego not approaching (waiting at the start): both
+    behaviours fit."""
     d = [10.0, 20.0, 28.0, 45.0, 60.0, 75.0, 90.0, 105.0]
     behaviour = [COOPERATIVE, AGGRESSIVE] * (N // 2)
-    previous = make_state(0.0, 4.0, d, behaviour)
+    previous = make_state(0.0, 0.0, d, behaviour)
     assert not sim.cooperative_yielding(previous).any()
     observed = one_decision(sim, previous, HOLD)
     update = update_belief(sim, Belief.uniform(N), previous, HOLD, observed)
@@ -155,7 +159,7 @@ def test_target_inside_commit_distance_is_indistinguishable(sim: Simulator) -> N
 def test_support_never_empty_for_an_unexplained_observation(sim: Simulator,
                                                             bad_speed: float) -> None:
     behaviour = [COOPERATIVE] * N
-    previous = make_state(approaching_ego_s(sim), 4.0, D_NEAR_AND_FAR, behaviour)
+    previous = make_state(approaching_ego_s(sim), APPROACH_V_MPS, D_NEAR_AND_FAR, behaviour)
     observed = one_decision(sim, previous, HOLD)
     observed.target_v_mps[0, 0] = bad_speed      # no behaviour explains this
     observed.target_v_mps[0, 3] = bad_speed      # nor this (a far, non-reacting target)
@@ -177,7 +181,7 @@ def test_support_never_empty_for_an_unexplained_observation(sim: Simulator,
 def test_support_never_empty_when_the_kept_behaviour_stops_fitting(sim: Simulator) -> None:
     """Target 0 was (wrongly) believed aggressive; it yields: the belief falls back to the
     behaviour that explains the newest observation instead of becoming empty."""
-    previous = make_state(approaching_ego_s(sim), 4.0, D_NEAR_AND_FAR, [COOPERATIVE] * N)
+    previous = make_state(approaching_ego_s(sim), APPROACH_V_MPS, D_NEAR_AND_FAR, [COOPERATIVE] * N)
     observed = one_decision(sim, previous, HOLD)
     support = np.ones((N, 2), dtype=bool)
     support[0, COOPERATIVE] = False
@@ -187,14 +191,14 @@ def test_support_never_empty_when_the_kept_behaviour_stops_fitting(sim: Simulato
 
 def test_pruning_is_cumulative(sim: Simulator) -> None:
     behaviour = [COOPERATIVE, AGGRESSIVE] + [COOPERATIVE] * (N - 2)
-    previous = make_state(approaching_ego_s(sim), 4.0, D_NEAR_AND_FAR, behaviour)
+    previous = make_state(approaching_ego_s(sim), APPROACH_V_MPS, D_NEAR_AND_FAR, behaviour)
     observed = one_decision(sim, previous, HOLD)
     belief = update_belief(sim, Belief.uniform(N), previous, HOLD, observed).belief
     np.testing.assert_array_equal(belief.support[0], [True, False])
 
     # Next, a transition that tells nothing (ego far from the conflict point, both
     # behaviours simulate identically): the pruned behaviour must stay pruned.
-    quiet = make_state(0.0, 4.0, D_NEAR_AND_FAR, behaviour)
+    quiet = make_state(0.0, 0.0, D_NEAR_AND_FAR, behaviour)
     quiet_next = one_decision(sim, quiet, HOLD)
     again = update_belief(sim, belief, quiet, HOLD, quiet_next)
     np.testing.assert_array_equal(again.belief.support, belief.support)

@@ -150,8 +150,10 @@ def test_collision_is_detected_at_the_first_overlapping_substep(sim: Simulator) 
 @pytest.fixture(scope="module")
 def sim_halted_ego_triggers(scenario: Scenario) -> Simulator:
     """The scenario with ``ego_min_speed_mps = 0``: a standing ego triggers yielding too, so the
-    yield mechanics can be tested with an ego held still."""
-    return Simulator(scenario.replace(**{"targets.cooperative.ego_min_speed_mps": 0.0}))
+    yield mechanics can be tested with an ego held still; and a trigger distance shorter than
+    the approach (the packaged one covers all of it), so that an ego held at the start is far."""
+    return Simulator(scenario.replace(**{"targets.cooperative.ego_min_speed_mps": 0.0,
+                                         "targets.cooperative.ego_trigger_distance_m": 15.0}))
 
 
 # ------------------------------------------------------------------ (c) cooperative targets

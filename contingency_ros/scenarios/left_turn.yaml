@@ -34,12 +34,12 @@ targets:
     minimum_gap_m: 2.0
     acceleration_exponent: 4.0
   cooperative:                           # b_i = 0; aggressive (b_i = 1) ignores the ego entirely
-    ego_trigger_distance_m: 15.0         # yields while the ego is this close to the conflict point
-    ego_min_speed_mps: 2.0               # ... and moving at least this fast (an ego that waits is not turning)
+    ego_trigger_distance_m: 30.0         # yields while the ego is this close to the conflict point (its whole approach)
+    ego_min_speed_mps: 5.0               # ... and moving at least this fast (an ego that slows down is giving way)
     yield_range_m: 60.0                  # ... and the target is closer than this to it
     commit_distance_m: 6.0               # ... until it is this close to it: too close to stop, it drives on
     yield_speed_mps: 2.0                 # slows to this, never lower: it never stops
-    yield_deceleration_mps2: 6.0         # firm braking once it sees the ego turning
+    yield_deceleration_mps2: 4.0         # braking once it sees the ego turning
 
 timing:
   physics_dt_s: 0.1
