@@ -110,15 +110,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--loop-states", type=int, default=40,
                     help="states on which the slow loop baseline runs")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--scenario", default=None,
+                    help="scenario YAML (default: the packaged one); e.g. an earlier version, "
+                         "to compare state distributions on the same engine")
     ap.add_argument("--models", default=None,
                     help="directory with trained pi_star / pi1_rbinit checkpoints to use instead "
                          "of random weights")
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
-    sim = Simulator(load_scenario())
+    sim = Simulator(load_scenario(args.scenario))
     if args.models:
         from contingency_ros.checkpoint import load_policy
-        policies: list[Policy] = [load_policy(f"{args.models}/{n}.safetensors", sim.scenario)
+        policies: list[Policy] = [load_policy(f"{args.models}/{n}.safetensors", sim.scenario,
+                                              allow_other_scenario=args.scenario is not None)
                                   for n in ("pi_star", "pi1_rbinit")]
     else:
         policies = random_policies(sim, args.seed)
