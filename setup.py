@@ -43,7 +43,7 @@ setup(
     ],
     extras_require={
         "ros": ["ros-jazzy-rclpy[fastrtps]", "ros-jazzy-common-interfaces"],
-        "test": ["pytest>=8", "ruff>=0.6", "mypy>=1.10", "types-PyYAML", "rosbags>=0.10"],
+        "test": ["pytest>=8", "pytest-timeout>=2.3", "ruff>=0.6", "mypy>=1.10", "types-PyYAML", "rosbags>=0.10"],
         "bench": ["stable-baselines3>=2.3"],
     },
     zip_safe=True,

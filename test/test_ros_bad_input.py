@@ -125,13 +125,16 @@ def test_duplicate_and_stale_labels(env: Env) -> None:
 
     for node in ("policy_pi_star", "policy_pi1"):
         assert env.probe.wait(functools.partial(refused_by, node), 15.0, env.check), node
-    # A stale scene, and a newer label with a stamp from the past.
+    # A stale scene, and a newer label with a stamp from the past. The label is read again
+    # (the sim went on meanwhile), and the newer one is in a far episode, so that it is newer
+    # than anything the sim can have sent by the time it arrives.
+    old = env.latest_label()
     scene = JointState(name=["ego"] + [f"target_{i}" for i in range(N_TARGETS)],
                        position=[1.0] * (N_TARGETS + 1), velocity=[5.0] * (N_TARGETS + 1),
                        effort=[0.0] + [9.0] * N_TARGETS)
     scene.header.frame_id = str(old)
     env.probe.publish(scene, topics.SCENE, qos.STATE)
-    scene.header.frame_id = str(Label(old.episode, old.decision + 100_000))
+    scene.header.frame_id = str(Label(old.episode + 100_000, 0))
     env.probe.publish(scene, topics.SCENE, qos.STATE)          # stamp 0: older than any
     assert env.probe.wait(lambda: bool(env.problems("planner_node", "duplicate_label", since)
                                        or env.problems("planner_node", "out_of_order_label",

@@ -195,12 +195,15 @@ def test_planner_gone_sim_applies_its_fallback(stack: Stack) -> None:
     assert stack.probe.wait(lambda: bool(stack.probe.monitor.problems("command_timeout",
                                                                       since)), 15.0)
 
-    def marked_episode() -> bool:
-        return any((r.end or {}).get("fallback_decisions", 0) > 0
-                   for r in stack.probe.monitor.episodes.values())
+    def fallback_only() -> list[dict]:
+        """Ended episodes driven by the sim's fallback from their first decision."""
+        return [r.end for r in stack.probe.monitor.episodes.values()
+                if r.end and r.end["steps"] > 0 and r.end["fallback_decisions"] == r.end["steps"]]
 
-    # The fallback stops before the conflict zone and waits: the episode ends as a timeout.
-    assert stack.probe.wait(marked_episode, 60.0, stack.check), stack.nodes.logs()
-    ends = [r.end for r in stack.probe.monitor.episodes.values()
-            if r.end and r.end["fallback_decisions"] > 0]
-    assert ends[0]["outcome"] in ("timeout", "success")
+    # The episode under way when the planner went may end any way: a fallback taking over an
+    # ego already committed to the zone clears it at full throttle, into whatever is there.
+    # An episode driven by the fallback from its start stops before the conflict zone and
+    # waits: it ends as a timeout (60 decisions of at least the 0.5 s command timeout each).
+    assert stack.probe.wait(lambda: bool(fallback_only()), 100.0, stack.check), \
+        stack.nodes.logs()
+    assert fallback_only()[0]["outcome"] == "timeout"
