@@ -17,12 +17,13 @@ converts the rescue's extra cost into decisions (score difference / step reward)
 gap of the issue's target (H-control's average over its successes minus pi*'s over its own)
 follows from those parts.
 
-Example (the shipped cooperative model, then an earlier trigger):
+Example (the packaged cooperative model, then session 4's with an earlier trigger):
 
-    .venv/bin/python scripts/rescue_analysis.py --json docs/results/rescue/shipped.json
+    .venv/bin/python scripts/rescue_analysis.py --json docs/results/rescue/current.json
     .venv/bin/python scripts/rescue_analysis.py \\
+        --scenario docs/results/rescue/session4_model/left_turn.yaml \\
         --set targets.cooperative.ego_trigger_distance_m=25 \\
-        --set targets.cooperative.yield_speed_mps=4 --json docs/results/rescue/trigger25.json
+        --set targets.cooperative.yield_speed_mps=4 --json /tmp/trigger25.json
 
 Prints two Markdown tables and, last, one JSON line (also written to ``--json``).
 """
@@ -176,8 +177,9 @@ def main(argv: list[str] | None = None) -> int:
             changes[key.strip()] = yaml.safe_load(value)
         if changes:
             scenario = scenario.replace(**changes)
-        job = Job(scenario, args.models, args.configs, bool(changes))
-        load_policies(scenario, args.models, ["pi_star", "pi1_rbinit"], bool(changes))
+        other = bool(changes) or args.scenario is not None   # not the policies' own scenario
+        job = Job(scenario, args.models, args.configs, other)
+        load_policies(scenario, args.models, ["pi_star", "pi1_rbinit"], other)
     except (ValueError, ScenarioError, CheckpointError) as exc:
         print(f"rescue_analysis: {exc}", file=sys.stderr)
         return 2
