@@ -291,6 +291,18 @@ def scenario_from_dict(data: Any) -> Scenario:
     return _build(Scenario, data, "")
 
 
+def parse_overrides(items: typing.Sequence[str]) -> dict[str, Any]:
+    """``FIELD=VALUE`` command-line assignments (``--set``) as ``Scenario.replace`` arguments;
+    each value is read as YAML (``12`` an int, ``0.5`` a float, ``false`` a bool)."""
+    changes: dict[str, Any] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise ScenarioError(f"--set expects FIELD=VALUE, got {item!r}")
+        changes[key.strip()] = yaml.safe_load(value)
+    return changes
+
+
 def load_scenario(path: str | Path | None = None) -> Scenario:
     """Load and validate a scenario YAML file (the packaged left turn when ``path`` is None)."""
     p = Path(path) if path is not None else DEFAULT_SCENARIO_PATH

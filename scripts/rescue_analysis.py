@@ -39,7 +39,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 from tqdm import tqdm
 
 from contingency_ros.checkpoint import CheckpointError
@@ -53,7 +52,7 @@ from contingency_ros.episodes import (
 )
 from contingency_ros.evaluation import default_jobs, load_policies
 from contingency_ros.planner import ContingencyPlanner
-from contingency_ros.scenario import Scenario, ScenarioError, load_scenario
+from contingency_ros.scenario import Scenario, ScenarioError, load_scenario, parse_overrides
 from contingency_ros.scripted import go_policy
 from contingency_ros.simulator import Simulator
 
@@ -169,12 +168,7 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"--configs must be >= 1, got {args.configs}")
     try:
         scenario = load_scenario(args.scenario)
-        changes: dict[str, Any] = {}
-        for item in args.overrides:
-            key, sep, value = item.partition("=")
-            if not sep:
-                raise ValueError(f"--set expects FIELD=VALUE, got {item!r}")
-            changes[key.strip()] = yaml.safe_load(value)
+        changes = parse_overrides(args.overrides)
         if changes:
             scenario = scenario.replace(**changes)
         other = bool(changes) or args.scenario is not None   # not the policies' own scenario

@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
-import sys
 from pathlib import Path
 from types import ModuleType
 
+import builders
 import pytest
 
 from contingency_ros.episodes import EpisodeResult
@@ -20,13 +19,7 @@ MODELS = ROOT / "models"
 
 @pytest.fixture(scope="module")
 def rescue() -> ModuleType:
-    spec = importlib.util.spec_from_file_location("rescue_analysis",
-                                                  ROOT / "scripts" / "rescue_analysis.py")
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module       # its dataclass looks its module up there
-    spec.loader.exec_module(module)
-    return module
+    return builders.load_script("rescue_analysis")
 
 
 def _ep(success: bool, score: float) -> EpisodeResult:

@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import csv
-import importlib.util
 from pathlib import Path
 from types import ModuleType
 
+import builders
 import pytest
 
 from contingency_ros.evaluation import EvalSpec, evaluate
@@ -19,12 +19,7 @@ FIELD = "targets.cooperative.yield_range_m"
 
 @pytest.fixture(scope="module")
 def sweep() -> ModuleType:
-    spec = importlib.util.spec_from_file_location("sweep_scenario",
-                                                  ROOT / "scripts" / "sweep_scenario.py")
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return builders.load_script("sweep_scenario")
 
 
 def test_each_grid_point_is_one_row_equal_to_its_own_evaluation(sweep: ModuleType,

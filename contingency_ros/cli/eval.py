@@ -19,11 +19,9 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-import yaml
-
 from ..checkpoint import CheckpointError
 from ..evaluation import CONTROLLERS, EvalSpec, default_jobs, evaluate, markdown_table
-from ..scenario import ScenarioError, load_scenario
+from ..scenario import ScenarioError, load_scenario, parse_overrides
 from .demo import DEFAULT_MODELS
 
 
@@ -51,12 +49,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         ap.error(f"--configs must be >= 1, got {args.configs}")
     try:
         scenario = load_scenario(args.scenario)
-        changes = {}
-        for item in args.overrides:
-            key, sep, value = item.partition("=")
-            if not sep:
-                ap.error(f"--set expects FIELD=VALUE, got {item!r}")
-            changes[key.strip()] = yaml.safe_load(value)
+        changes = parse_overrides(args.overrides)
         if changes:
             scenario = scenario.replace(**changes)
     except ScenarioError as exc:
