@@ -303,8 +303,16 @@ def parse_overrides(items: typing.Sequence[str]) -> dict[str, Any]:
     return changes
 
 
-def load_scenario(path: str | Path | None = None) -> Scenario:
-    """Load and validate a scenario YAML file (the packaged left turn when ``path`` is None)."""
+def load_scenario(path: str | Path | None = None,
+                  overrides: typing.Sequence[str] = ()) -> Scenario:
+    """Load and validate a scenario YAML file (the packaged left turn when ``path`` is None),
+    then apply command-line ``FIELD=VALUE`` ``overrides`` (see ``parse_overrides``)."""
+    scenario = _load_file(path)
+    changes = parse_overrides(overrides)
+    return scenario.replace(**changes) if changes else scenario
+
+
+def _load_file(path: str | Path | None) -> Scenario:
     p = Path(path) if path is not None else DEFAULT_SCENARIO_PATH
     try:
         text = p.read_text()

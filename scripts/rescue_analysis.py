@@ -52,7 +52,7 @@ from contingency_ros.episodes import (
 )
 from contingency_ros.evaluation import default_jobs, load_policies
 from contingency_ros.planner import ContingencyPlanner
-from contingency_ros.scenario import Scenario, ScenarioError, load_scenario, parse_overrides
+from contingency_ros.scenario import Scenario, ScenarioError, load_scenario
 from contingency_ros.scripted import go_policy
 from contingency_ros.simulator import Simulator
 
@@ -167,11 +167,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.configs < 1:
         ap.error(f"--configs must be >= 1, got {args.configs}")
     try:
-        scenario = load_scenario(args.scenario)
-        changes = parse_overrides(args.overrides)
-        if changes:
-            scenario = scenario.replace(**changes)
-        other = bool(changes) or args.scenario is not None   # not the policies' own scenario
+        scenario = load_scenario(args.scenario, args.overrides)
+        other = bool(args.overrides) or args.scenario is not None   # not the policies' own
         job = Job(scenario, args.models, args.configs, other)
         load_policies(scenario, args.models, ["pi_star", "pi1_rbinit"], other)
     except (ValueError, ScenarioError, CheckpointError) as exc:

@@ -21,7 +21,7 @@ from pathlib import Path
 
 from ..checkpoint import CheckpointError
 from ..evaluation import CONTROLLERS, EvalSpec, default_jobs, evaluate, markdown_table
-from ..scenario import ScenarioError, load_scenario, parse_overrides
+from ..scenario import ScenarioError, load_scenario
 from .demo import DEFAULT_MODELS
 
 
@@ -48,10 +48,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.configs < 1:
         ap.error(f"--configs must be >= 1, got {args.configs}")
     try:
-        scenario = load_scenario(args.scenario)
-        changes = parse_overrides(args.overrides)
-        if changes:
-            scenario = scenario.replace(**changes)
+        scenario = load_scenario(args.scenario, args.overrides)
     except ScenarioError as exc:
         print(f"contingency-eval: {exc}", file=sys.stderr)
         return 2
