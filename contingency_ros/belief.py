@@ -1,18 +1,15 @@
-"""The belief p(mu | tau) over the targets' hidden behaviours (paper appendix A.4).
+"""The belief p(mu | tau) over the targets' hidden behaviours, and how the planner samples it
+(paper §4.3, appendix A.4).
 
-Each target i keeps a set B_i of behaviours b in {0 cooperative, 1 aggressive} still consistent
-with what it has been seen doing; targets are independent, and p(mu | tau) is uniform over the
-product B_1 x ... x B_N:
+Targets are independent: p(mu | tau) = prod_i p(b_i | tau), with b_i in {0 cooperative,
+1 aggressive}. ``Belief`` holds the marginals p(b_i = b) [N, 2]; how they are updated from
+what the sensors report is ``estimation.SceneEstimator``'s work (Bayes with the sensor model, or
+the paper's epsilon_v consistency filter).
 
-    p(b_i) = U(B_i),   B_i <- B_i  ∩  { b : | v_sim_{i,b} - v_obs_i | < eps_v }
-
-where v_sim_{i,b} is target i's speed after one decision simulated from the previous observed
-state (with the ego's applied action) under behaviour b, and v_obs_i the speed now observed.
-Elimination is cumulative over the episode ("eliminating mu_i from the sampling pool").
-
-Never empty: if no behaviour of a target fits within eps_v (noise, a model mismatch), B_i becomes
-the set of behaviours fitting the newest observation, and if none does, the single best-fitting
-behaviour. The update reports such targets in ``BeliefUpdate.unexplained``.
+The *support* of target i is the set of behaviours whose probability is at least
+``support_threshold``; it is never empty (the most probable behaviour is always in it). Only
+targets whose support holds both behaviours (and that can still reach the ego) are sampled;
+the others are fixed to their most probable behaviour.
 """
 
 from __future__ import annotations
@@ -22,113 +19,66 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from .simulator import AGGRESSIVE, COOPERATIVE, SimState, Simulator
+from .simulator import AGGRESSIVE, COOPERATIVE
 
 BEHAVIOURS = (COOPERATIVE, AGGRESSIVE)
 
 
 @dataclass(frozen=True)
 class Belief:
-    """``support[i, b]``: behaviour b is still possible for target i. Shape [N, 2]."""
+    """``probabilities[i, b]`` = p(b_i = b | tau), shape [N, 2], rows summing to 1."""
 
-    support: NDArray[np.bool_]
+    probabilities: NDArray[np.float64]
+    support_threshold: float = 0.0
 
     def __post_init__(self) -> None:
-        s = np.asarray(self.support, dtype=bool)
+        p = np.array(self.probabilities, dtype=np.float64)
+        if p.ndim != 2 or p.shape[1] != 2:
+            raise ValueError(f"belief probabilities must have shape [N, 2], got {p.shape}")
+        if not np.isfinite(p).all() or (p < 0.0).any():
+            raise ValueError("belief probabilities must be finite and >= 0")
+        total = p.sum(axis=1, keepdims=True)
+        if (total <= 0.0).any():
+            raise ValueError("belief is empty for some target; that is never allowed")
+        if not 0.0 <= self.support_threshold < 0.5:
+            raise ValueError(f"support_threshold must be in [0, 0.5), got "
+                             f"{self.support_threshold}")
+        object.__setattr__(self, "probabilities", p / total)
+
+    @classmethod
+    def uniform(cls, target_count: int, support_threshold: float = 0.0) -> Belief:
+        return cls(np.full((target_count, 2), 0.5), support_threshold)
+
+    @classmethod
+    def from_support(cls, support: NDArray[np.bool_]) -> Belief:
+        """Uniform over each target's set of possible behaviours (the paper's belief)."""
+        s = np.asarray(support, dtype=bool)
         if s.ndim != 2 or s.shape[1] != 2:
             raise ValueError(f"belief support must have shape [N, 2], got {s.shape}")
         if not s.any(axis=1).all():
             raise ValueError("belief support is empty for some target; that is never allowed")
-        object.__setattr__(self, "support", s)
-
-    @classmethod
-    def uniform(cls, target_count: int) -> Belief:
-        return cls(np.ones((target_count, 2), dtype=bool))
+        return cls(s.astype(np.float64))
 
     @property
     def target_count(self) -> int:
-        return int(self.support.shape[0])
+        return int(self.probabilities.shape[0])
+
+    @property
+    def support(self) -> NDArray[np.bool_]:
+        """[N, 2] behaviours still rolled out: probability >= the threshold (and > 0), plus the
+        most probable one."""
+        p = self.probabilities
+        s = (p >= self.support_threshold) & (p > 0.0)
+        s[np.arange(p.shape[0]), np.argmax(p, axis=1)] = True
+        return s
 
     @property
     def size(self) -> int:
         """Number of configurations mu in the support (an exact Python int)."""
         return 1 << int((self.support.sum(axis=1) == 2).sum())
 
-    def probabilities(self) -> NDArray[np.float64]:
-        """Marginals [N, 2]: p(b_i = b)."""
-        s = self.support.astype(np.float64)
-        return s / s.sum(axis=1, keepdims=True)
-
     def p_aggressive(self) -> NDArray[np.float64]:
-        return self.probabilities()[:, AGGRESSIVE]
-
-
-@dataclass(frozen=True)
-class BeliefUpdate:
-    belief: Belief
-    predicted_speed_mps: NDArray[np.float64]   # [N, 2] v_sim for b = 0, 1
-    observed_speed_mps: NDArray[np.float64]    # [N]
-    unexplained: NDArray[np.bool_]             # [N] targets no retained behaviour explained
-
-
-def _predict_speeds(sim: Simulator, previous: SimState, action: int,
-                    behaviours: NDArray[np.int8]) -> NDArray[np.float64]:
-    """Target speeds [R, N] after one decision from ``previous`` (B=1) under R behaviour rows."""
-    rows = behaviours.shape[0]
-    batch = previous.repeat(rows)
-    batch.behaviour[:] = behaviours
-    sim.step(batch, np.full(rows, action))
-    return batch.target_v_mps
-
-
-def _shared_behaviour_speeds(sim: Simulator, previous: SimState,
-                             action: int) -> NDArray[np.float64]:
-    """[N, 2] each target's speed after one decision with every target cooperative (column 0)
-    or every target aggressive (column 1)."""
-    n = previous.target_count
-    rows = np.array([[COOPERATIVE] * n, [AGGRESSIVE] * n], dtype=np.int8)
-    return _predict_speeds(sim, previous, action, rows).T.copy()
-
-
-def update_belief(sim: Simulator, belief: Belief, previous: SimState, action: int,
-                  observed: SimState) -> BeliefUpdate:
-    """One step of p(mu | tau): prune behaviours whose simulated speed misses the observation.
-
-    ``previous`` and ``observed`` are perceived states (batch of 1) one decision apart, and
-    ``action`` the ego's action index applied in between. A target's motion depends on its
-    leader's, so v_sim_{i,b} simulates target i under b with every other target at its best
-    fit, found first from a simulation with all targets sharing one behaviour: one batched step
-    of 2 rows, then one of 2N rows.
-    """
-    if previous.batch_size != 1 or observed.batch_size != 1:
-        raise ValueError("update_belief takes single-environment states")
-    n = belief.target_count
-    if previous.target_count != n or observed.target_count != n:
-        raise ValueError(f"belief has {n} targets but the states have "
-                         f"{previous.target_count} and {observed.target_count}")
-    eps = sim.scenario.belief.speed_tolerance_mps
-    v_obs = observed.target_v_mps[0]
-    # Stage 1: every target under the same behaviour, to find each one's best fit.
-    coarse = _shared_behaviour_speeds(sim, previous, action)                     # [N, 2]
-    best = np.argmin(np.abs(coarse - v_obs[:, None]), axis=1).astype(np.int8)  # [N]
-    # Stage 2: target i under b, the others at their best fit (leaders shape followers).
-    rows = np.repeat(best[None, :], 2 * n, axis=0)                            # [2N, N]
-    idx = np.arange(n)
-    rows[2 * idx, idx] = COOPERATIVE
-    rows[2 * idx + 1, idx] = AGGRESSIVE
-    speeds = _predict_speeds(sim, previous, action, rows)                     # [2N, N]
-    v_sim = np.stack([speeds[2 * idx, idx], speeds[2 * idx + 1, idx]], axis=1)  # [N, 2]
-    error = np.abs(v_sim - v_obs[:, None])
-    fits = error < eps
-    support = belief.support & fits
-    empty = ~support.any(axis=1)
-    unexplained = empty & ~fits.any(axis=1)
-    # Never empty: fall back to what fits now, else to the single closest behaviour.
-    support[empty] = fits[empty]
-    closest = np.zeros_like(support)
-    closest[idx, np.argmin(error, axis=1)] = True
-    support[unexplained] = closest[unexplained]
-    return BeliefUpdate(Belief(support), v_sim, v_obs.copy(), unexplained)
+        return self.probabilities[:, AGGRESSIVE].copy()
 
 
 def sample_configurations(belief: Belief, max_samples: int, rng: np.random.Generator,
@@ -138,9 +88,12 @@ def sample_configurations(belief: Belief, max_samples: int, rng: np.random.Gener
     support was enumerated exactly.
 
     Targets outside ``relevant`` (already past the conflict zone: their behaviour can no longer
-    change the outcome) are fixed to one behaviour of their support. If the remaining support has
-    at most ``max_samples`` members it is enumerated, each weighted by its probability; otherwise
-    ``max_samples`` distinct members are drawn uniformly without replacement, equally weighted.
+    change the outcome) and targets with a one-behaviour support are fixed (to aggressive when
+    both are possible, else to their only behaviour). If the remaining support has at most
+    ``max_samples`` members it is enumerated, each weighted by its probability
+    prod_i p(b_i); otherwise ``max_samples`` distinct members are drawn without replacement:
+    uniformly when every sampled marginal is 1/2 (the paper's belief), else in proportion to
+    p(mu) (successive draws, repeats skipped), each weighted by its probability, renormalised.
     """
     if max_samples < 1:
         raise ValueError(f"max_samples must be >= 1, got {max_samples}")
@@ -148,22 +101,32 @@ def sample_configurations(belief: Belief, max_samples: int, rng: np.random.Gener
     n = belief.target_count
     rel = np.ones(n, dtype=bool) if relevant is None else np.asarray(relevant, dtype=bool)
     free = np.flatnonzero(support.all(axis=1) & rel)
-    # Fixed targets: the only behaviour they have, or aggressive when both (irrelevant ones).
     base = np.where(support[:, AGGRESSIVE], AGGRESSIVE, COOPERATIVE).astype(np.int8)
+    p_free = belief.probabilities[free, AGGRESSIVE]               # [F]
     n_free = free.size
     size = 1 << n_free
+    uniform = bool(np.all(p_free == 0.5))
     if size <= max_samples:
         codes = np.arange(size, dtype=np.int64)
         enumerated = True
-    elif n_free <= 62:
+    elif n_free > 62:  # pragma: no cover - more than 62 undetermined targets
+        raise ValueError(f"{n_free} undetermined targets: too many to sample")
+    elif uniform:
         codes = _distinct_codes(size, max_samples, rng)
         enumerated = False
-    else:  # pragma: no cover - more than 62 undetermined targets
-        raise ValueError(f"{n_free} undetermined targets: too many to sample")
+    else:
+        codes = _distinct_weighted_codes(p_free, max_samples, rng)
+        enumerated = False
     bits = ((codes[:, None] >> np.arange(n_free)[None, :]) & 1).astype(np.int8)   # [S, F]
     mu = np.repeat(base[None, :], codes.size, axis=0)
     mu[:, free] = bits
-    weights = np.full(codes.size, 1.0 / codes.size)
+    if uniform:
+        weights = np.full(codes.size, 1.0 / codes.size)
+    else:
+        log_p = np.where(bits == AGGRESSIVE, np.log(p_free)[None, :],
+                         np.log1p(-p_free)[None, :]).sum(axis=1)
+        w = np.exp(log_p - log_p.max())
+        weights = w / w.sum()
     return mu, weights, enumerated
 
 
@@ -176,3 +139,23 @@ def _distinct_codes(size: int, count: int, rng: np.random.Generator) -> NDArray[
         for c in rng.integers(0, size, count - len(chosen), dtype=np.int64):
             chosen.add(int(c))
     return np.array(sorted(chosen), dtype=np.int64)
+
+
+_WEIGHTED_ROUNDS = 8     # draw rounds before settling for fewer distinct members
+
+
+def _distinct_weighted_codes(p_aggressive: NDArray[np.float64], count: int,
+                             rng: np.random.Generator) -> NDArray[np.int64]:
+    """Up to ``count`` distinct configurations of the free targets (bit f = target f
+    aggressive), drawn one after another from prod_f Bernoulli(p_f), repeats skipped. A very
+    peaked belief may have fewer than ``count`` members worth drawing: after a few rounds the
+    distinct ones drawn so far are returned."""
+    weights = np.int64(1) << np.arange(p_aggressive.size, dtype=np.int64)
+    chosen: dict[int, None] = {}
+    for _ in range(_WEIGHTED_ROUNDS):
+        draws = rng.random((2 * count, p_aggressive.size)) < p_aggressive[None, :]
+        for c in (draws.astype(np.int64) @ weights).tolist():
+            chosen.setdefault(int(c), None)
+            if len(chosen) == count:
+                return np.array(list(chosen), dtype=np.int64)
+    return np.array(list(chosen), dtype=np.int64)

@@ -1,7 +1,8 @@
-"""The hierarchical controller (H-control): belief p(mu | tau) + planner over a set of policies.
+"""The hierarchical controller (H-control): estimator + belief + planner over a set of policies.
 
-The same object drives offline evaluation and the ROS planner node, so both make the same
-decisions from the same perceived states.
+It sees only what the sensors report (``perception.PerceivedScene``). The same object drives
+offline evaluation and the ROS planner node, so both make the same decisions from the same
+perceived scenes.
 """
 
 from __future__ import annotations
@@ -10,8 +11,10 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import NDArray
 
-from .belief import Belief, BeliefUpdate, update_belief
+from .estimation import SceneEstimate, SceneEstimator
+from .perception import PerceivedScene
 from .planner import ContingencyPlanner, PlannerDecision, Policy
 from .simulator import SimState, Simulator
 
@@ -21,54 +24,46 @@ class ControlStep:
     action: int                      # action index applied
     policy_index: int                # which policy it came from
     decision: PlannerDecision
-    belief_update: BeliefUpdate | None   # None at the first decision of an episode
+    estimate: SceneEstimate          # the model of the scene the planner rolled out from
+    observation: NDArray[np.float32]  # [1, obs] of the estimate: what the chosen policy acted on
 
 
 class HierarchicalController:
     """Algorithm 2 over a full episode: call ``reset`` at the episode start, then ``act`` on each
-    perceived state (batch of 1); ``act`` returns the action of the policy the planner chose."""
+    perceived scene; ``act`` returns the action of the policy the planner chose, computed on
+    the observation of the planner's estimate of the scene — the state its rollouts started
+    from, so that the policy acts as it was planned to. With exact perception the estimate is
+    the reading itself, bit for bit, and this is the observation the policy nodes see."""
 
     def __init__(self, sim: Simulator, policies: Sequence[Policy], rng: np.random.Generator,
-                 planner: ContingencyPlanner | None = None) -> None:
+                 planner: ContingencyPlanner | None = None,
+                 estimator: SceneEstimator | None = None) -> None:
         if not policies:
             raise ValueError("H-control needs at least one policy")
         self.sim = sim
         self.policies = list(policies)
         self.planner = planner if planner is not None else ContingencyPlanner(sim)
+        self.estimator = estimator if estimator is not None else SceneEstimator(sim)
         self.rng = rng
-        self._belief: Belief | None = None
-        self._previous: SimState | None = None
-        self._last_action = 0
 
     @property
-    def belief(self) -> Belief | None:
-        return self._belief
+    def privileged(self) -> bool:
+        return self.estimator.privileged
 
-    def reset(self, target_count: int) -> None:
-        self._belief = Belief.uniform(target_count)
-        self._previous = None
+    def reset(self) -> None:
+        self.estimator.reset()
 
-    def act(self, seen: SimState, policies: Sequence[Policy] | None = None) -> ControlStep:
-        """Update the belief with the newest perceived state, plan, and act.
+    def act(self, scene: PerceivedScene, policies: Sequence[Policy] | None = None,
+            truth: SimState | None = None) -> ControlStep:
+        """Update the estimate with the newest scene, plan, and act.
 
         ``policies`` overrides the set for this decision (the ROS planner's set changes as
-        policy nodes come and go); the first one is pi* and wins ties.
+        policy nodes come and go); the first one is pi* and wins ties. ``truth`` is read only
+        by a privileged estimator (the ablation).
         """
-        if self._belief is None:
-            self.reset(seen.target_count)
-        assert self._belief is not None
         pols = self.policies if policies is None else list(policies)
-        update = None
-        if self._previous is not None:
-            update = update_belief(self.sim, self._belief, self._previous, self._last_action,
-                                   seen)
-            self._belief = update.belief
-        decision = self.planner.decide(seen, self._belief, pols, self.rng)
-        action = int(pols[decision.chosen](self.sim.observation(seen))[0])
-        self._previous = seen.copy()
-        self._last_action = action
-        return ControlStep(action, decision.chosen, decision, update)
-
-    def record_applied(self, action: int) -> None:
-        """Tell the belief which action was really applied (if not the one ``act`` returned)."""
-        self._last_action = int(action)
+        estimate = self.estimator.update(scene, truth)
+        decision = self.planner.decide(estimate.state, estimate.belief, pols, self.rng)
+        observation = self.sim.observation(estimate.state)
+        action = int(pols[decision.chosen](observation)[0])
+        return ControlStep(action, decision.chosen, decision, estimate, observation)

@@ -18,8 +18,8 @@ The paper's terms, as they appear here:
 * **observation o_t** - ``Simulator.observation``: the ego's progress relative to the conflict
   point and its speed, then the K nearest targets not yet past the conflict zone as (distance,
   speed) pairs, nearest first, far fast padding for empty slots; each feature divided by its
-  scale. If the scenario configures target-speed noise, the env observes through
-  ``Simulator.perceive`` with its own ``np_random``.
+  scale. If the scenario configures perception noise or a sensing range, the env observes
+  through ``perception.Perception`` with its own ``np_random``.
 * **reward r_t** - ``reward.step`` (-0.1) every decision, ``reward.collision`` (-5) instead on
   the decision in which the ego collides, which ends the episode (``terminated``). Reaching the
   end of the path (``path.goal_s_m``) is *success* and also terminates. After
@@ -38,6 +38,7 @@ import numpy as np
 from gymnasium import spaces
 from numpy.typing import NDArray
 
+from .perception import Perception
 from .scenario import Scenario, load_scenario
 from .simulator import SimState, Simulator
 
@@ -80,7 +81,7 @@ class LeftTurnEnv(gym.Env[ObsArray, Action]):
         self.action_space = spaces.Discrete(self.sim.n_actions)
         low, high = self._observation_bounds()
         self.observation_space = spaces.Box(low=low, high=high, dtype=np.float32)
-        self._noisy = self.scenario.observation.target_speed_noise_std_mps > 0.0
+        self.perception = Perception(self.sim)
         self._state: SimState | None = None
         self._done = False
 
@@ -115,8 +116,11 @@ class LeftTurnEnv(gym.Env[ObsArray, Action]):
         low32 = np.nextafter(low.astype(np.float32), np.float32(-np.inf))
         high32 = np.nextafter(high.astype(np.float32), np.float32(np.inf))
         low32[1::2] = 0.0   # speeds: exactly zero is reachable and is the true minimum
-        if o.target_speed_noise_std_mps > 0.0:
+        if self.scenario.perception.speed_noise_std_mps > 0.0:
             high32[3::2] = np.finfo(np.float32).max
+        if self.scenario.perception.position_noise_std_m > 0.0:
+            low32[2::2] = np.finfo(np.float32).min
+            high32[2::2] = np.finfo(np.float32).max
         return low32, high32
 
     # --------------------------------------------------------------------------- episodes
@@ -202,10 +206,9 @@ class LeftTurnEnv(gym.Env[ObsArray, Action]):
 
     # --------------------------------------------------------------------------- helpers
     def _observe(self) -> ObsArray:
-        state = self.state
-        if self._noisy:
-            state = self.sim.perceive(state, self.np_random)
-        return self.sim.observation(state)[0]
+        if not self.perception.noisy and self.scenario.perception.sensing_range_m is None:
+            return self.sim.observation(self.state)[0]
+        return self.perception.sense_batch(self.state, [self.np_random])[0]
 
     def _info(self, *, collided: bool, success: bool) -> dict[str, Any]:
         state = self.state

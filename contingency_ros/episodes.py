@@ -12,7 +12,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .controller import HierarchicalController
+from .controller import ControlStep, HierarchicalController
+from .estimation import SceneEstimator
+from .perception import Perception
 from .planner import ContingencyPlanner, Policy
 from .simulator import SimState, Simulator
 
@@ -53,8 +55,19 @@ def episode_rngs(seed: int, index: int) -> tuple[np.random.Generator, np.random.
     """The two generators of episode ``index`` of run ``seed``: scenario draw, planner samples.
 
     Every consumer (contingency-eval, contingency-demo, the ROS sim and planner nodes) derives
-    an episode from (seed, index) alone, so the same episode is the same everywhere."""
-    return np.random.default_rng([seed, index, 0]), np.random.default_rng([seed, index, 1])
+    an episode from (seed, index) alone, so the same episode is the same everywhere. The
+    planner node takes its own seed for the second stream (``planner_rng``)."""
+    return np.random.default_rng([seed, index, 0]), planner_rng(seed, index)
+
+
+def planner_rng(seed: int, index: int) -> np.random.Generator:
+    """The planner's sampling stream for episode ``index`` under planner seed ``seed``."""
+    return np.random.default_rng([seed, index, 1])
+
+
+def perception_rng(seed: int, index: int) -> np.random.Generator:
+    """The sensor noise of episode ``index`` of run ``seed`` (offline and in sim_node)."""
+    return np.random.default_rng([seed, index, 2])
 
 
 def episode_initial_state(sim: Simulator, seed: int, index: int,
@@ -70,17 +83,20 @@ def sample_initial_configurations(sim: Simulator, count: int, seed: int,
                                  for i in range(count)])
 
 
-def run_policy(sim: Simulator, policy: Policy, initial: SimState,
-               perception_rng: np.random.Generator | None = None) -> list[EpisodeResult]:
-    """One episode per initial state with a single policy, all episodes batched."""
+def run_policy(sim: Simulator, policy: Policy, initial: SimState, seed: int = 0,
+               first_episode: int = 0) -> list[EpisodeResult]:
+    """One episode per initial state with a single policy, all episodes batched; environment
+    b is episode ``first_episode + b`` of run ``seed`` (its sensor noise stream)."""
+    perception = Perception(sim)
     state = initial.copy()
     b = state.batch_size
+    rngs = ([perception_rng(seed, first_episode + i) for i in range(b)]
+            if perception.noisy else None)
     active = np.ones(b, dtype=bool)
     success = np.zeros(b, dtype=bool)
     collided = np.zeros(b, dtype=bool)
     while active.any():
-        seen = sim.perceive(state, perception_rng)
-        actions = policy(sim.observation(seen))
+        actions = policy(perception.sense_batch(state, rngs))
         out = sim.step(state, actions, active)
         success |= out.success
         collided |= out.collided
@@ -90,19 +106,24 @@ def run_policy(sim: Simulator, policy: Policy, initial: SimState,
 
 
 def run_hcontrol_episode(sim: Simulator, controller: HierarchicalController, initial: SimState,
-                         perception_rng: np.random.Generator | None = None,
-                         on_step: Callable[[SimState, int], None] | None = None,
+                         episode: int = 0, perception_rng: np.random.Generator | None = None,
+                         on_step: Callable[[SimState, ControlStep], None] | None = None,
                          ) -> EpisodeResult:
-    """One episode (initial state of batch 1) driven by H-control."""
+    """One episode (initial state of batch 1) driven by H-control, which sees the scene only
+    through ``Perception`` (and the truth only if its estimator is the privileged ablation)."""
+    perception = Perception(sim)
     state = initial.copy()
-    controller.reset(state.target_count)
+    controller.reset()
     chosen: list[int] = []
+    applied = 0.0
     while True:
-        step = controller.act(sim.perceive(state, perception_rng))
+        scene = perception.sense(state, perception_rng, episode, applied)
+        step = controller.act(scene, truth=state if controller.privileged else None)
         chosen.append(step.policy_index)
+        applied = float(sim.accelerations_mps2[step.action])
         out = sim.step(state, np.array([step.action]))
         if on_step is not None:
-            on_step(state, step.policy_index)
+            on_step(state, step)
         if out.terminated[0] or out.truncated[0]:
             break
     switches = sum(1 for a, b in itertools.pairwise(chosen) if a != b)
@@ -111,18 +132,21 @@ def run_hcontrol_episode(sim: Simulator, controller: HierarchicalController, ini
 
 
 def run_hcontrol(sim: Simulator, policies: Sequence[Policy], initial: SimState, seed: int,
-                 perception_rng: np.random.Generator | None = None,
                  progress: Callable[[int], None] | None = None,
                  planner: ContingencyPlanner | None = None,
-                 ) -> list[EpisodeResult]:
-    """H-control over every initial state in ``initial`` (episode i of run ``seed``); the
-    planner of episode i samples with ``episode_rngs(seed, i)[1]``."""
-    controller = HierarchicalController(sim, policies, np.random.default_rng(seed), planner)
+                 estimator: SceneEstimator | None = None,
+                 first_episode: int = 0) -> list[EpisodeResult]:
+    """H-control over every initial state in ``initial`` (episode ``first_episode + i`` of run
+    ``seed``); the planner of episode k samples with ``planner_rng(seed, k)`` and perceives
+    with ``perception_rng(seed, k)``."""
+    controller = HierarchicalController(sim, policies, np.random.default_rng(seed), planner,
+                                        estimator)
     results = []
     for i in range(initial.batch_size):
-        controller.rng = episode_rngs(seed, i)[1]
-        results.append(run_hcontrol_episode(sim, controller, initial.take(np.array([i])),
-                                            perception_rng))
+        k = first_episode + i
+        controller.rng = planner_rng(seed, k)
+        results.append(run_hcontrol_episode(sim, controller, initial.take(np.array([i])), k,
+                                            perception_rng(seed, k)))
         if progress is not None:
             progress(1)
     return results

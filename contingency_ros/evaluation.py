@@ -25,17 +25,20 @@ from .episodes import (
     run_policy,
     sample_initial_configurations,
 )
+from .estimation import SceneEstimator
 from .planner import ContingencyPlanner, Policy
 from .scenario import Scenario
 from .simulator import Simulator
 
 CONTROLLERS = ("pi_star", "pi1", "pi1_rbinit", "hcontrol", "hcontrol_rbinit")
+PRIVILEGED = "hcontrol_rbinit_privileged"   # the ablation: the planner with the truth's help
 LABELS = {
     "pi_star": "π*",
     "pi1": "π1 without replay buffer init.",
     "pi1_rbinit": "π1 with replay buffer init.",
     "hcontrol": "H-control without replay buffer init.",
     "hcontrol_rbinit": "H-control with replay buffer init.",
+    PRIVILEGED: "H-control with replay buffer init., privileged inputs (ablation)",
 }
 PAPER_TABLE1 = {   # (success rate, average score), Lecerf et al., Table 1
     "pi_star": (0.496, -1.200),
@@ -44,7 +47,9 @@ PAPER_TABLE1 = {   # (success rate, average score), Lecerf et al., Table 1
     "hcontrol": (0.890, -1.380),
     "hcontrol_rbinit": (1.000, -1.238),
 }
-HCONTROL_POLICIES = {"hcontrol": ("pi_star", "pi1"), "hcontrol_rbinit": ("pi_star", "pi1_rbinit")}
+HCONTROL_POLICIES = {"hcontrol": ("pi_star", "pi1"), "hcontrol_rbinit": ("pi_star", "pi1_rbinit"),
+                     PRIVILEGED: ("pi_star", "pi1_rbinit")}
+KNOWN_CONTROLLERS = (*CONTROLLERS, PRIVILEGED)
 
 
 @dataclass(frozen=True)
@@ -80,16 +85,16 @@ def evaluate_run(spec: EvalSpec, seed: int) -> dict[str, list[EpisodeResult]]:
     policies = load_policies(spec.scenario, spec.models, _needed(spec.controllers),
                              spec.allow_other_scenario)
     initial = sample_initial_configurations(sim, spec.configs, seed)
-    noisy = spec.scenario.observation.target_speed_noise_std_mps > 0
     out: dict[str, list[EpisodeResult]] = {}
     for c in spec.controllers:
-        perception = np.random.default_rng([seed, 7]) if noisy else None
         if c in HCONTROL_POLICIES:
             pols = [policies[n] for n in HCONTROL_POLICIES[c]]
-            out[c] = run_hcontrol(sim, pols, initial, seed, perception,
-                                  planner=ContingencyPlanner(sim, samples=spec.samples))
+            estimator = SceneEstimator(sim, privileged=c == PRIVILEGED)
+            out[c] = run_hcontrol(sim, pols, initial, seed,
+                                  planner=ContingencyPlanner(sim, samples=spec.samples),
+                                  estimator=estimator)
         else:
-            out[c] = run_policy(sim, policies[c], initial, perception)
+            out[c] = run_policy(sim, policies[c], initial, seed)
     return out
 
 
@@ -97,9 +102,9 @@ def evaluate(spec: EvalSpec, jobs: int = 1) -> dict[str, Any]:
     """Table 1 as a JSON-ready dict: {"controllers": {name: {success_rate, avg_score, ...}}}."""
     if spec.configs < 1 or not spec.seeds:
         raise ValueError("need at least one seed and one configuration")
-    unknown = [c for c in spec.controllers if c not in CONTROLLERS]
+    unknown = [c for c in spec.controllers if c not in KNOWN_CONTROLLERS]
     if unknown:
-        raise ValueError(f"unknown controller(s) {unknown}; known: {list(CONTROLLERS)}")
+        raise ValueError(f"unknown controller(s) {unknown}; known: {list(KNOWN_CONTROLLERS)}")
     load_policies(spec.scenario, spec.models, _needed(spec.controllers),    # fail fast
                   spec.allow_other_scenario)
     jobs = max(1, min(jobs, len(spec.seeds)))
@@ -135,9 +140,10 @@ def markdown_table(result: dict[str, Any]) -> str:
     lines = ["| Controller | Success rate | Average score | Paper: success | Paper: score |",
              "|---|---|---|---|---|"]
     for c, e in result["controllers"].items():
-        ps, pv = PAPER_TABLE1[c]
         score = "n/a" if e["avg_score"] is None else f"{e['avg_score']:.3f}"
-        lines.append(f"| {LABELS[c]} | {e['success_rate']:.3f} | {score} | {ps:.3f} | {pv:.3f} |")
+        paper = PAPER_TABLE1.get(c)
+        ps, pv = ("—", "—") if paper is None else (f"{paper[0]:.3f}", f"{paper[1]:.3f}")
+        lines.append(f"| {LABELS[c]} | {e['success_rate']:.3f} | {score} | {ps} | {pv} |")
     return "\n".join(lines)
 
 

@@ -107,7 +107,6 @@ class Observation:
     speed_scale_mps: float = field(metadata=_GT0)
     target_distance_scale_m: float = field(metadata=_GT0)
     absent_target_distance_m: float = field(metadata=_GT0)
-    target_speed_noise_std_mps: float = field(metadata=_GE0)
 
     @property
     def size(self) -> int:
@@ -116,8 +115,28 @@ class Observation:
 
 
 @dataclass(frozen=True)
+class PerceptionConfig:
+    """What the ego's sensors report (``perception.Perception``): each target's position along
+    its lane and its speed, with Gaussian noise; targets farther than the sensing range from the
+    ego are not reported (None: no limit)."""
+
+    position_noise_std_m: float = field(metadata=_GE0)
+    speed_noise_std_mps: float = field(metadata=_GE0)
+    sensing_range_m: float | None = field(metadata=_GT0)
+
+
+BELIEF_UPDATES = ("likelihood", "consistency")
+
+
+@dataclass(frozen=True)
 class BeliefConfig:
+    update: str = field(metadata={"choices": BELIEF_UPDATES})
     speed_tolerance_mps: float = field(metadata=_GT0)
+    model_position_std_m: float = field(metadata=_GT0)
+    model_speed_std_mps: float = field(metadata=_GT0)
+    max_likelihood_ratio: float = field(metadata={"gt": 1.0})
+    support_threshold: float = field(metadata={"gt": 0.0, "lt": 0.5})
+    desired_speed_hypotheses: int = field(metadata={"ge": 1})
 
 
 @dataclass(frozen=True)
@@ -137,6 +156,7 @@ class Scenario:
     timing: Timing = field()
     reward: Reward = field()
     observation: Observation = field()
+    perception: PerceptionConfig = field()
     belief: BeliefConfig = field()
     planner: PlannerConfig = field()
 
@@ -225,6 +245,16 @@ def _coerce(tp: Any, value: Any, name: str) -> Any:
         if not isinstance(value, dict):
             raise bad("expected a mapping of fields")
         return _build(tp, value, name)  # type: ignore[arg-type]
+    if isinstance(tp, types.UnionType):
+        args = typing.get_args(tp)
+        if value is None and type(None) in args:
+            return None
+        (inner,) = [a for a in args if a is not type(None)]
+        return _coerce(inner, value, name)
+    if tp is str:
+        if not isinstance(value, str):
+            raise bad("expected a string")
+        return value
     if tp is bool:
         if not isinstance(value, bool):
             raise bad("expected true or false")
@@ -249,13 +279,18 @@ def _coerce(tp: Any, value: Any, name: str) -> Any:
         if not isinstance(value, (list, tuple)):
             raise bad("expected a list")
         return tuple(_coerce(item_tp, v, f"{name}[{i}]") for i, v in enumerate(value))
-    if isinstance(tp, types.UnionType):  # pragma: no cover - no optional fields yet
-        raise bad("unsupported field type")
     raise bad(f"unsupported field type {tp}")  # pragma: no cover
 
 
 def _check_bounds(f: dataclasses.Field[Any], value: Any, name: str) -> None:
     meta = f.metadata
+    if value is None:       # an optional field left unset
+        return
+    if "choices" in meta and value not in meta["choices"]:
+        raise ScenarioError(f"scenario field '{name}' = {value!r}: must be one of "
+                            f"{', '.join(meta['choices'])}")
+    if "lt" in meta and not value < meta["lt"]:
+        raise ScenarioError(f"scenario field '{name}' = {value!r}: must be < {meta['lt']}")
     if "gt" in meta and not value > meta["gt"]:
         raise ScenarioError(f"scenario field '{name}' = {value!r}: must be > {meta['gt']}")
     if "ge" in meta and not value >= meta["ge"]:

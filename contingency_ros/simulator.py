@@ -222,25 +222,12 @@ class Simulator:
         return StepOutcome(reward, collided, success, collided | success, truncated)
 
     # ------------------------------------------------------------------------- observations
-    def perceive(self, state: SimState, rng: np.random.Generator | None = None) -> SimState:
-        """What the ego's sensors report: the state with noise on target speeds (if configured).
-
-        The behaviour array is carried along unchanged so the copy can be stepped, but a
-        controller must never read it.
-        """
-        sigma = self.scenario.observation.target_speed_noise_std_mps
-        seen = state.copy()
-        if sigma > 0.0:
-            if rng is None:
-                raise ValueError("observation noise is configured: pass an rng to perceive()")
-            seen.target_v_mps = np.maximum(
-                0.0, seen.target_v_mps + rng.normal(0.0, sigma, seen.target_v_mps.shape))
-        return seen
-
     def observation(self, state: SimState) -> NDArray[np.float32]:
         """The policies' input [B, 2 + 2K]: ego progress to the conflict point and speed, then
         the K nearest targets not yet past the conflict zone as (distance, speed) pairs, nearest
-        first; empty slots hold a far, fast target. Every feature is divided by its scale."""
+        first; empty slots hold a far, fast target. Every feature is divided by its scale.
+        ``observation.ObservationCodec`` encodes the same from arrays and decodes it back to
+        metres and metres per second."""
         o = self.scenario.observation
         out = np.empty((state.batch_size, o.size), dtype=np.float32)
         observation_kernel(

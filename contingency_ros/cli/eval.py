@@ -1,13 +1,16 @@
 """contingency-eval: the paper's Table 1 from the trained policies.
 
 Controllers: pi*, pi1 without and with replay-buffer initialisation, and H-control with each
-(pi* + pi1). Every controller drives the same sampled configurations: per seed, ``--configs``
+(pi* + pi1). H-control plans from what the ego perceives only (``perception`` in the scenario:
+noisy positions and speeds of the targets in range), estimating desired speeds and behaviours;
+``--privileged`` adds the ablation row of the planner that is given every target's true
+desired speed, the unperceived targets and the paper's epsilon_v filter. Every controller drives the same sampled configurations: per seed, ``--configs``
 scenarios with every target's behaviour drawn uniformly from {cooperative, aggressive}. Prints
 the table in Markdown next to the paper's numbers; ``--json`` writes the figures.
 
 Generalisation beyond the training distribution: ``--set targets.count=12``,
 ``--set targets.desired_speed_min_mps=10 --set targets.desired_speed_max_mps=12``,
-``--set observation.target_speed_noise_std_mps=0.5``.
+``--set perception.speed_noise_std_mps=0.5``, ``--set perception.position_noise_std_m=1.0``.
 """
 
 from __future__ import annotations
@@ -20,7 +23,15 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from ..checkpoint import CheckpointError
-from ..evaluation import CONTROLLERS, EvalSpec, default_jobs, evaluate, markdown_table
+from ..evaluation import (
+    CONTROLLERS,
+    KNOWN_CONTROLLERS,
+    PRIVILEGED,
+    EvalSpec,
+    default_jobs,
+    evaluate,
+    markdown_table,
+)
 from ..scenario import ScenarioError, load_scenario
 from .demo import DEFAULT_MODELS
 
@@ -34,8 +45,12 @@ def main(argv: Sequence[str] | None = None) -> int:
                     help="sampled environment configurations per run (default 200)")
     ap.add_argument("--models", type=Path, default=DEFAULT_MODELS,
                     help=f"checkpoint directory (default {DEFAULT_MODELS})")
-    ap.add_argument("--controllers", nargs="+", default=list(CONTROLLERS), choices=CONTROLLERS,
-                    help="subset of controllers to evaluate (default: all five)")
+    ap.add_argument("--controllers", nargs="+", default=list(CONTROLLERS),
+                    choices=KNOWN_CONTROLLERS,
+                    help="subset of controllers to evaluate (default: the five of Table 1)")
+    ap.add_argument("--privileged", action="store_true",
+                    help=f"also evaluate {PRIVILEGED}: H-control + init. given the true desired "
+                         "speeds, every target and the epsilon_v filter (what perception costs)")
     ap.add_argument("--samples", type=int, default=None,
                     help="planner M per policy (default: the scenario's planner.samples)")
     ap.add_argument("--scenario", type=Path, default=None, help="scenario YAML (default packaged)")
@@ -52,8 +67,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ScenarioError as exc:
         print(f"contingency-eval: {exc}", file=sys.stderr)
         return 2
+    controllers = list(dict.fromkeys(args.controllers + ([PRIVILEGED] if args.privileged
+                                                         else [])))
     spec = EvalSpec(scenario, args.models, tuple(args.seeds), args.configs,
-                    tuple(args.controllers), args.samples,
+                    tuple(controllers), args.samples,
                     allow_other_scenario=bool(args.overrides))
     t0 = time.perf_counter()
     try:

@@ -56,10 +56,20 @@ observation:
   speed_scale_mps: 10.0
   target_distance_scale_m: 30.0
   absent_target_distance_m: 100.0        # how an empty slot is filled
-  target_speed_noise_std_mps: 0.0        # Gaussian noise on observed target speed (eval only)
 
-belief:
-  speed_tolerance_mps: 0.5               # epsilon_v of appendix A.4
+perception:                              # what the ego's sensors report of each target (only)
+  position_noise_std_m: 0.0              # Gaussian noise on its distance along its lane (0 = exact)
+  speed_noise_std_mps: 0.0               # Gaussian noise on its speed (0 = exact)
+  sensing_range_m: null                  # targets farther from the ego are not reported (null = no limit)
+
+belief:                                  # p(b_i | tau) and the estimate of what is not perceived
+  update: likelihood                     # likelihood: Bayes with the sensor model; consistency: the paper's epsilon_v filter
+  speed_tolerance_mps: 0.5               # epsilon_v of appendix A.4 (update: consistency only)
+  model_position_std_m: 0.05             # error of the one-decision prediction of a target's position
+  model_speed_std_mps: 0.1               # ... and of its speed, beyond the sensor noise
+  max_likelihood_ratio: 50.0             # one reading changes a behaviour's odds by at most this factor
+  support_threshold: 0.01                # a behaviour below this probability is not rolled out
+  desired_speed_hypotheses: 5            # desired-speed values per target in the estimator
 
 planner:
   samples: 200                           # M

@@ -1,0 +1,277 @@
+"""What the planner cannot see, estimated from what the ego perceives.
+
+The planner's rollouts need each target's exact position d_i, speed v_i, desired (cruise) speed
+v0_i and behaviour b_i; the sensors report only noisy (d_i, v_i) of the targets in range
+(``perception.PerceivedScene``). ``SceneEstimator`` keeps, for every perceived target (a
+*track*, by its id), a joint posterior over its hidden driver model h = (b, v0) on a small set
+of hypotheses — b in {cooperative, aggressive} times G desired speeds — together with a Gaussian
+estimate of its kinematic state x = (d, v):
+
+    prediction    x_h = f(x_prev, h, a)           one decision of the scenario's own dynamics
+                                                  (``Simulator.step``) under hypothesis h, from
+                                                  the previous estimate, with the ego's applied
+                                                  action a; the other targets at their most
+                                                  probable hypothesis
+    likelihood    L_h = N(z; x_h, S),  S = F P F^T + Q + R
+                  log L_h >= max_h' log L_h' - log(kappa)      (robust: one reading changes
+                                                  odds by at most kappa, max_likelihood_ratio)
+    posterior     w_h <- w_h L_h / sum_h' w_h' L_h'
+                  p(b) = sum_v0 w_(b, v0), floored at P_FLOOR, so no behaviour ever dies
+    state         x_pred = sum_h w_h x_h,  P_pred = F P F^T + Q + sum_h w_h (x_h - x_pred)(.)^T
+                  K = P_pred (P_pred + R)^-1,  x = x_pred + K (z - x_pred),  P = (I - K) P_pred
+
+with z the perceived (d, v), R its noise covariance (from the scene), Q the model's error over
+one decision (``belief.model_*_std``) and F = [[1, -dt], [0, 1]]. With exact perception (R = 0)
+the state is the reading itself and the belief is decided within two readings of a revealing
+motion.
+
+Desired speeds: targets spawn cruising at their desired speed (the scenario's p(s_0)), so at a
+track's first reading at decision 0 the prior of v0 is N(v_obs, sigma_v^2) truncated to the
+scenario's range; a track first seen later starts from the scenario's uniform prior. Its G
+hypotheses are that prior's quantile mid-points. The rollouts use the posterior mean of v0
+(the same for both behaviours, which keeps the rollout engine's sharing exact).
+
+``belief.update = consistency`` replaces the likelihood by the paper's epsilon_v filter
+(appendix A.4): a behaviour stays possible while some hypothesis of it predicts the perceived
+speed within epsilon_v; p(mu | tau) is uniform over what is left.
+
+``privileged=True`` is the ablation that knows what no vehicle knows: every target (also out of
+range), its true desired speed, no filtering (the readings as they are), and the epsilon_v
+filter — the planner as it was before the perception boundary existed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from statistics import NormalDist
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .belief import Belief
+from .estimation_kernel import predict_hypotheses, update_tracks
+from .perception import PerceivedScene
+from .simulator import SimState, Simulator
+
+FloatArray = NDArray[np.float64]
+P_FLOOR = 1e-6        # no behaviour's probability falls below this: evidence can revive it
+
+
+@dataclass(frozen=True)
+class SceneEstimate:
+    """The planner's model of the scene at one decision (targets in lane order)."""
+
+    state: SimState                 # [1, n]: estimated d, v, desired speeds; behaviour unset
+    belief: Belief                  # over the same n targets
+    target_id: NDArray[np.int64]    # [n] track ids
+    d_std_m: FloatArray             # [n] posterior standard deviations
+    v_std_mps: FloatArray           # [n]
+
+
+@dataclass
+class _Tracks:
+    """Per-track arrays, in lane order (nearest to the conflict point first)."""
+
+    ids: NDArray[np.int64]          # [n]
+    x: FloatArray                   # [n, 2] (d, v) estimate
+    cov: FloatArray                 # [n, 2, 2]
+    v0: FloatArray                  # [n, G] desired-speed hypotheses
+    w: FloatArray                   # [n, 2, G] joint posterior over (b, v0)
+    support: NDArray[np.bool_]      # [n, 2] consistency filter's sets (update = consistency)
+
+
+class SceneEstimator:
+    """Belief and hidden-state estimate over an episode: ``reset`` at its start, then
+    ``update`` with each perceived scene."""
+
+    def __init__(self, sim: Simulator, update: str | None = None,
+                 privileged: bool = False) -> None:
+        cfg = sim.scenario.belief
+        self.sim = sim
+        self.privileged = privileged
+        self.update_rule = ("consistency" if privileged else cfg.update) if update is None \
+            else update
+        if self.update_rule not in ("likelihood", "consistency"):
+            raise ValueError(f"belief update must be 'likelihood' or 'consistency', got "
+                             f"{self.update_rule!r}")
+        self.eps_v = cfg.speed_tolerance_mps
+        self.q_var = np.array([cfg.model_position_std_m ** 2, cfg.model_speed_std_mps ** 2])
+        self.log_kappa = float(np.log(cfg.max_likelihood_ratio))
+        self.threshold = cfg.support_threshold if self.update_rule == "likelihood" else 0.0
+        self.g = 1 if privileged else cfg.desired_speed_hypotheses
+        t = sim.scenario.targets
+        self.v0_min, self.v0_max = t.desired_speed_min_mps, t.desired_speed_max_mps
+        self.dt = sim.scenario.timing.decision_dt_s
+        self._tracks: _Tracks | None = None
+        self._previous: PerceivedScene | None = None
+
+    def reset(self) -> None:
+        self._tracks = None
+        self._previous = None
+
+    # ------------------------------------------------------------------------- priors
+    def _v0_hypotheses(self, v_obs: FloatArray, v_var: FloatArray, at_spawn: bool) -> FloatArray:
+        """[n, G] quantile mid-points of each new track's desired-speed prior."""
+        q = (np.arange(self.g) + 0.5) / self.g
+        lo, hi = self.v0_min, self.v0_max
+        out = np.empty((v_obs.size, self.g))
+        for i, (v, var) in enumerate(zip(v_obs.tolist(), v_var.tolist(), strict=True)):
+            if not at_spawn:
+                out[i] = lo + q * (hi - lo)
+            elif var <= 0.0:
+                out[i] = min(max(v, lo), hi)
+            else:
+                nd = NormalDist(v, var ** 0.5)
+                c_lo, c_hi = nd.cdf(lo), nd.cdf(hi)
+                if c_hi - c_lo < 1e-9:          # the reading is far outside the range
+                    out[i] = min(max(v, lo), hi)
+                else:
+                    out[i] = [min(max(nd.inv_cdf(c_lo + x * (c_hi - c_lo)), lo), hi)
+                              for x in q.tolist()]
+        return out
+
+    def _new_tracks(self, scene: PerceivedScene, index: NDArray[np.int64],
+                    truth: SimState | None) -> _Tracks:
+        n = index.size
+        x = np.stack([scene.target_d_m[index], scene.target_v_mps[index]], axis=1)
+        cov = np.zeros((n, 2, 2))
+        cov[:, 0, 0] = scene.target_d_var_m2[index]
+        cov[:, 1, 1] = scene.target_v_var_m2ps2[index]
+        ids = scene.target_id[index]
+        if truth is not None:
+            v0 = truth.target_desired_v_mps[0, ids][:, None].copy()
+        else:
+            v0 = self._v0_hypotheses(x[:, 1], cov[:, 1, 1], scene.decision == 0)
+        w = np.full((n, 2, self.g), 0.5 / self.g)
+        return _Tracks(ids.copy(), x, cov, v0, w, np.ones((n, 2), dtype=bool))
+
+    # ------------------------------------------------------------------------- update
+    def applied_action(self, scene: PerceivedScene) -> int:
+        """The action index nearest to the acceleration the scene says was applied."""
+        accels = self.sim.accelerations_mps2
+        return int(np.argmin(np.abs(accels - scene.applied_accel_mps2)))
+
+    def update(self, scene: PerceivedScene, truth: SimState | None = None) -> SceneEstimate:
+        """Fold in the newest scene (the previous one, one decision earlier, and the
+        acceleration applied since, which the scene carries, drive the prediction). A scene of
+        another episode, or at decision 0, starts afresh. ``truth`` is read only by the
+        privileged ablation."""
+        if self.privileged:
+            if truth is None or truth.batch_size != 1:
+                raise ValueError("the privileged estimator needs the true state (batch of 1)")
+            scene = _complete_with_truth(scene, truth)
+        else:
+            truth = None
+        prev, tracks = self._previous, self._tracks
+        restart = (prev is None or tracks is None or scene.decision == 0
+                   or scene.episode != prev.episode or scene.decision != prev.decision + 1)
+        if restart:
+            tracks = self._new_tracks(scene, np.arange(scene.target_count), truth)
+        else:
+            assert prev is not None and tracks is not None
+            tracks = self._advance(prev, tracks, scene, self.applied_action(scene), truth)
+        order = np.argsort(tracks.x[:, 0], kind="stable")
+        tracks = _Tracks(tracks.ids[order], tracks.x[order], tracks.cov[order],
+                         tracks.v0[order], tracks.w[order], tracks.support[order])
+        self._tracks, self._previous = tracks, scene
+        return self._estimate(scene, tracks)
+
+    def _model_state(self, ego_s: float, ego_v: float, decision: int, x: FloatArray,
+                     v0: FloatArray) -> SimState:
+        n = x.shape[0]
+        return SimState(
+            ego_s_m=np.array([ego_s]), ego_v_mps=np.array([ego_v]),
+            target_d_m=x[None, :, 0].copy(), target_v_mps=x[None, :, 1].copy(),
+            target_desired_v_mps=v0[None, :].copy(), behaviour=np.zeros((1, n), dtype=np.int8),
+            decision_index=np.array([decision], dtype=np.int64), score=np.zeros(1))
+
+    def _advance(self, prev: PerceivedScene, tracks: _Tracks, scene: PerceivedScene,
+                 action: int, truth: SimState | None) -> _Tracks:
+        # Match this scene's targets to the tracks by id; unmatched ones start new tracks.
+        where = {int(t): k for k, t in enumerate(tracks.ids.tolist())}
+        matched = np.array([where.get(int(t), -1) for t in scene.target_id.tolist()],
+                           dtype=np.int64)
+        old = matched >= 0
+        k_old = matched[old]
+        n = tracks.ids.size
+        z_all = np.full((n, 2), np.nan)
+        z_var = np.zeros((n, 2))
+        z_all[k_old, 0], z_all[k_old, 1] = scene.target_d_m[old], scene.target_v_mps[old]
+        z_var[k_old, 0] = scene.target_d_var_m2[old]
+        z_var[k_old, 1] = scene.target_v_var_m2ps2[old]
+        pred = np.empty((n, 2, self.g, 2))
+        if n:
+            sim = self.sim
+            predict_hypotheses(
+                prev.ego_s_m, prev.ego_v_mps, float(sim.accelerations_mps2[action]), tracks.x,
+                np.diagonal(tracks.cov, axis1=1, axis2=2).copy(), tracks.v0, tracks.w, z_all,
+                z_var, self.q_var, sim.table.d_lo_m, sim.table.d_hi_m, sim.step_params, pred)
+        x_h = np.ascontiguousarray(pred[k_old])                                     # [m,2,G,2]
+        z = np.ascontiguousarray(z_all[k_old])
+        r = np.ascontiguousarray(z_var[k_old])
+        w = np.ascontiguousarray(tracks.w[k_old])
+        x_new = np.empty((k_old.size, 2))
+        p_new = np.empty((k_old.size, 2, 2))
+        update_tracks(x_h, z, r, np.ascontiguousarray(tracks.cov[k_old]), w, self.dt,
+                      self.q_var, self.log_kappa, P_FLOOR, self.privileged, x_new, p_new)
+        support = tracks.support[k_old].copy()
+        if self.update_rule == "consistency":
+            support = self._consistent(support, x_h, z)
+        carried = _Tracks(tracks.ids[k_old], x_new, p_new, tracks.v0[k_old], w, support)
+        fresh = self._new_tracks(scene, np.flatnonzero(~old), truth)
+        return _concat(carried, fresh)
+
+    def _consistent(self, support: NDArray[np.bool_], x_h: FloatArray,
+                    z: FloatArray) -> NDArray[np.bool_]:
+        """The paper's filter: keep behaviour b while some hypothesis of it predicts the
+        perceived speed within epsilon_v; never empty (what fits now, else the closest)."""
+        err = np.abs(x_h[..., 1] - z[:, None, None, 1]).min(axis=2)                 # [m, 2]
+        fits = err < self.eps_v
+        kept = support & fits
+        empty = ~kept.any(axis=1)
+        kept[empty] = fits[empty]
+        still = ~kept.any(axis=1)
+        closest = np.zeros_like(kept)
+        closest[np.arange(kept.shape[0]), np.argmin(err, axis=1)] = True
+        kept[still] = closest[still]
+        return kept
+
+    def _estimate(self, scene: PerceivedScene, tracks: _Tracks) -> SceneEstimate:
+        n = tracks.ids.size
+        p_b = tracks.w.sum(axis=2)
+        # As an offset from the first hypothesis: exact when a track's hypotheses are all one
+        # value (an exact first reading), whatever the weights' round-off.
+        v0_mean = tracks.v0[:, 0] + np.einsum("nbg,ng->n", tracks.w,
+                                              tracks.v0 - tracks.v0[:, :1])
+        if self.update_rule == "consistency":
+            belief = Belief.from_support(tracks.support)
+        else:
+            belief = Belief(p_b, self.threshold)
+        state = self._model_state(scene.ego_s_m, scene.ego_v_mps, scene.decision, tracks.x,
+                                  v0_mean)
+        return SceneEstimate(state, belief, tracks.ids.copy(),
+                             np.sqrt(np.maximum(tracks.cov[:, 0, 0], 0.0)) if n else np.zeros(0),
+                             np.sqrt(np.maximum(tracks.cov[:, 1, 1], 0.0)) if n else np.zeros(0))
+
+
+def _concat(a: _Tracks, b: _Tracks) -> _Tracks:
+    return _Tracks(np.concatenate([a.ids, b.ids]), np.concatenate([a.x, b.x]),
+                   np.concatenate([a.cov, b.cov]), np.concatenate([a.v0, b.v0]),
+                   np.concatenate([a.w, b.w]), np.concatenate([a.support, b.support]))
+
+
+def _complete_with_truth(scene: PerceivedScene, truth: SimState) -> PerceivedScene:
+    """Every target of the true scene: the perceived readings where there are some, the true
+    (d, v) of those out of range."""
+    n = truth.target_count
+    d = truth.target_d_m[0].copy()
+    v = truth.target_v_mps[0].copy()
+    d[scene.target_id] = scene.target_d_m
+    v[scene.target_id] = scene.target_v_mps
+    d_var = np.zeros(n)
+    v_var = np.zeros(n)
+    d_var[scene.target_id] = scene.target_d_var_m2
+    v_var[scene.target_id] = scene.target_v_var_m2ps2
+    return PerceivedScene(scene.episode, scene.decision, scene.ego_s_m, scene.ego_v_mps,
+                          scene.applied_accel_mps2, np.arange(n, dtype=np.int64), d, v,
+                          d_var, v_var)
