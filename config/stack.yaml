@@ -37,4 +37,4 @@ planner_node:
     action_deadline_s: 0.05     # wall s to wait for the chosen policy node's action
     graph_poll_period_s: 0.25   # wall s between looks for policies arriving or leaving
     samples: 0                  # M; 0 = the scenario's planner.samples (200)
-    episode_event_wait_s: 0.5
+    seed: 0                     # the planner's own sampling seed (contingency-stack: --seed)

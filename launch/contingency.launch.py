@@ -38,8 +38,11 @@ def _nodes(context: LaunchContext) -> list[Node]:
         if name != "**" and "checkpoint" in params:
             nodes.append(Node(package=PACKAGE, executable="policy_node", name=name,
                               output="screen", parameters=[params_file]))
+    planner_seed = LaunchConfiguration("planner_seed").perform(context) or \
+        LaunchConfiguration("seed").perform(context)
     nodes.append(Node(package=PACKAGE, executable="planner_node", name="planner_node",
-                      output="screen", parameters=[params_file]))
+                      output="screen", parameters=[params_file],
+                      ros_arguments=["-p", f"planner_node:seed:={planner_seed}"]))
     if LaunchConfiguration("record").perform(context).lower() in ("true", "1", "yes"):
         bag_dir = LaunchConfiguration("bag_dir").perform(context)
         nodes.append(Node(package=PACKAGE, executable="recorder_node", name="recorder_node",
@@ -57,6 +60,8 @@ def generate_launch_description() -> LaunchDescription:
         DeclareLaunchArgument("mode", default_value="lockstep",
                               description="sim mode: lockstep | realtime"),
         DeclareLaunchArgument("seed", default_value="0", description="run seed S"),
+        DeclareLaunchArgument("planner_seed", default_value="",
+                              description="seed of the planner's sampling (default: seed)"),
         DeclareLaunchArgument("episodes", default_value="0",
                               description="episodes to run (0 = forever)"),
         DeclareLaunchArgument("record", default_value="false",

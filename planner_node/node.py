@@ -7,14 +7,22 @@ diagnostic) for the rollouts. A policy is usable while its action publisher is a
 liveliness, so a SIGKILLed node is dropped after one lease) and its mirror matches its current
 description. Usable policies are ordered by role (optimal, contingency, other), then name.
 
-For each /sim/scene (decision label ``e<k>/d<j>``) it runs ``HierarchicalController.act`` (belief
-update + batched rollouts of every usable mirror) and publishes /planner/command. The command is
+For each /sim/scene (contingency_msgs/PerceivedScene: what the ego's sensors report, nothing
+hidden) it runs ``HierarchicalController.act`` (estimate of the hidden state and belief update,
+then batched rollouts of every usable mirror) and publishes /planner/command. It never
+subscribes to /sim/ground_truth or /sim/episode. The command is
 the action the chosen policy node served for this label if it arrives within
 ``action_deadline_s`` (wall) of the scene and agrees with the mirror; otherwise the mirror's
 action (``"source": "mirror"``, with the reason). With no usable policy the safe fallback
 (``SafeFallbackPolicy``) drives (``"source": "fallback"``), reported in the decision message and
-on /diagnostics. The controller is reset at each episode start event with the planner stream of
-``episode_rngs(seed, episode)``, so that in lockstep the stack reproduces offline H-control.
+on /diagnostics. The controller starts afresh at the first scene of each episode, with the
+sampling stream ``planner_rng(seed, episode)`` of its own ``seed`` parameter; with the sim's
+seed, the stack in lockstep reproduces offline H-control episode by episode.
+
+The command is the chosen policy's action on the observation of the planner's *estimate* of
+the scene (what its rollouts started from). With exact perception that is the observation the
+policy nodes receive, and their served action is used; under sensor noise the estimate differs
+from the raw reading, and the mirror's action on the estimate is (``"source": "mirror"``).
 """
 
 from __future__ import annotations
@@ -33,11 +41,12 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.serialization import serialize_message
 from rclpy.subscription import Subscription
-from sensor_msgs.msg import JointState
 from std_msgs.msg import Float32MultiArray, String, UInt8MultiArray
 
+from contingency_msgs.msg import PerceivedScene
 from contingency_ros.controller import ControlStep, HierarchicalController
-from contingency_ros.episodes import episode_initial_state, episode_rngs
+from contingency_ros.episodes import episode_initial_state, planner_rng
+from contingency_ros.perception import Perception
 from contingency_ros.planner import ContingencyPlanner
 from contingency_ros.ros import qos, topics
 from contingency_ros.ros.convert import (
@@ -48,7 +57,6 @@ from contingency_ros.ros.convert import (
     command_msg,
     json_msg,
     parse_action,
-    parse_episode_event,
     parse_json,
     parse_observation,
     parse_weights,
@@ -148,7 +156,7 @@ class PlannerNode(Node):
     samples: int
     liveliness_lease_s: float
     max_weights_bytes: int
-    episode_event_wait_s: float
+    seed: int
     allow_other_scenario: bool
     diagnostics_period_s: float
 
@@ -157,7 +165,8 @@ class PlannerNode(Node):
         self._declare_parameters()
         self.scenario = scenario_parameter(self.scenario_path)
         self.sim = Simulator(self.scenario)
-        self.codec = SceneCodec(self.scenario.targets.count, self.scenario.ego.max_speed_mps)
+        self.codec = SceneCodec(self.scenario.ego.max_speed_mps)
+        self.perception = Perception(self.sim)
         self.fallback = SafeFallbackPolicy(self.sim)
         self.controller = HierarchicalController(
             self.sim, [self.fallback], np.random.default_rng(0),
@@ -166,20 +175,16 @@ class PlannerNode(Node):
         self.pub_command = self.create_publisher(AccelStamped, topics.COMMAND, qos.STATE)
         self.pub_decision = self.create_publisher(String, topics.DECISION, qos.DECISION)
         self.pub_policies = self.create_publisher(String, topics.PLANNER_POLICIES, qos.LATCHED)
-        self.create_subscription(JointState, topics.SCENE, guarded(self, self._on_scene),
+        self.create_subscription(PerceivedScene, topics.SCENE, guarded(self, self._on_scene),
                                  qos.STATE)
         self.create_subscription(Float32MultiArray, topics.OBSERVATION,
                                  guarded(self, self._on_observation), qos.STATE)
-        self.create_subscription(String, topics.EPISODE, guarded(self, self._on_episode),
-                                 qos.EPISODE)
         self.add_post_set_parameters_callback(self._apply_change)
 
         self.entries: dict[str, PolicyEntry] = {}
-        self.episode: int | None = None          # from the latest start event
-        self.seed: int | None = None
+        self.episode: int | None = None          # of the latest scene
         self.last_label: Label | None = None
         self.last_stamp_ns = -1
-        self.held: tuple[Scene, float] | None = None   # a scene waiting for its start event
         self.pending: Pending | None = None
         self.wire_obs: OrderedDict[Label, NDArray[np.float32]] = OrderedDict()
         self.scene_obs: OrderedDict[Label, NDArray[np.float32]] = OrderedDict()
@@ -214,9 +219,10 @@ class PlannerNode(Node):
         self.max_weights_bytes = declare(self, "max_weights_bytes", 16 << 20, describe(
             "Largest weights message accepted (bytes).", read_only=True,
             int_range=(1, 1 << 30)))
-        self.episode_event_wait_s = declare(self, "episode_event_wait_s", 0.5, describe(
-            "Wall seconds a scene of a new episode waits for its start event (which seeds the "
-            "planner) before planning unseeded.", float_range=(0.0, 60.0)))
+        self.seed = declare(self, "seed", 0, describe(
+            "Seed of the planner's own sampling stream: episode k samples with "
+            "planner_rng(seed, k). Independent of the sim's seed (the same value reproduces "
+            "offline H-control).", read_only=True, int_range=(0, 2**31 - 1)))
         self.allow_other_scenario = declare(self, "allow_other_scenario", False, describe(
             "Mirror checkpoints trained on another scenario digest.", read_only=True))
         self.diagnostics_period_s = declare(self, "diagnostics_period_s", 1.0, describe(
@@ -225,15 +231,18 @@ class PlannerNode(Node):
 
     def _apply_change(self, params: list[Parameter]) -> None:
         for p in params:
-            if p.name in ("action_deadline_s", "graph_poll_period_s", "episode_event_wait_s",
-                          "diagnostics_period_s"):
+            if p.name in ("action_deadline_s", "graph_poll_period_s", "diagnostics_period_s"):
                 setattr(self, p.name, float(p.value))
 
     def _warm_up(self) -> None:
         """Compile and allocate before the first real decision (numba, first serialisation)."""
         state = episode_initial_state(self.sim, 0, 0)
-        self.controller.act(self.sim.perceive(state), policies=[self.fallback])
-        self.controller.reset(self.scenario.targets.count)
+        rng = np.random.default_rng(0)
+        self.controller.act(self.perception.sense(state, rng), policies=[self.fallback])
+        self.sim.step(state, np.array([0]))
+        self.controller.act(self.perception.sense(state, rng, 0, float(
+            self.sim.accelerations_mps2[0])), policies=[self.fallback])
+        self.controller.reset()
         for msg in (AccelStamped(), String(data="{}")):
             serialize_message(msg)
         import contingency_ros.checkpoint  # noqa: F401 - torch loads now, not at the first mirror
@@ -396,26 +405,10 @@ class PlannerNode(Node):
             self._finish(served)
 
     # ---------------------------------------------------------------------- episodes, scenes
-    def _on_episode(self, msg: String) -> None:
-        try:
-            event = parse_episode_event(msg)
-        except MessageError as exc:
-            self.diag.problem("bad_episode_event", str(exc))
-            return
-        if event["event"] != "start":
-            return
-        self._begin_episode(event["episode"], event["seed"])
-        if self.held is not None and self.held[0].label.episode == self.episode:
-            scene, received = self.held
-            self.held = None
-            self._decide(scene, received)
-
-    def _begin_episode(self, episode: int, seed: int | None) -> None:
-        self.episode, self.seed = episode, seed
-        self.controller.reset(self.scenario.targets.count)
-        # The planner stream of the episode, as offline H-control draws it.
-        self.controller.rng = (episode_rngs(seed, episode)[1] if seed is not None
-                               else np.random.default_rng())
+    def _begin_episode(self, episode: int) -> None:
+        self.episode = episode
+        self.controller.reset()
+        self.controller.rng = planner_rng(self.seed, episode)
         self.last_label = Label(episode, -1)
         self.last_stamp_ns = -1
 
@@ -453,7 +446,7 @@ class PlannerNode(Node):
                               "one its scene implies; served actions for it are not trusted")
         return same
 
-    def _on_scene(self, msg: JointState) -> None:
+    def _on_scene(self, msg: PerceivedScene) -> None:
         received = time.monotonic()
         try:
             scene = self.codec.parse(msg)
@@ -469,14 +462,12 @@ class PlannerNode(Node):
             self.diag.problem("out_of_order_stamp", f"scene {label}: stamp {scene.stamp_ns} ns "
                               f"is older than the previous scene's {self.last_stamp_ns} ns")
             return
-        if self.episode is None or label.episode > self.episode:
-            # Its start event (which seeds the planner) has not arrived yet: hold it briefly.
-            self.held = (scene, received)
-            return
-        if label.episode < self.episode:
+        if self.episode is not None and label.episode < self.episode:
             self.diag.problem("out_of_order_label", f"scene {label} belongs to an episode "
                               f"before the current one ({self.episode})")
             return
+        if self.episode is None or label.episode > self.episode:
+            self._begin_episode(label.episode)
         self._decide(scene, received)
 
     # ------------------------------------------------------------------------- deciding
@@ -484,14 +475,10 @@ class PlannerNode(Node):
         if self.pending is not None:
             self._finish(None)
         self.last_label, self.last_stamp_ns = scene.label, scene.stamp_ns
-        applied = np.flatnonzero(np.abs(self.sim.accelerations_mps2
-                                        - scene.applied_accel_mps2) <= 1e-6)
-        if applied.size == 1 and scene.label.decision > 0:
-            self.controller.record_applied(int(applied[0]))   # what the sim really applied
         used = self.ordered_usable()
         policies = [e.mirror for e in used if e.mirror is not None]
-        step = self.controller.act(scene.state, policies=policies or [self.fallback])
-        _bounded_put(self.scene_obs, scene.label, self.sim.observation(scene.state))
+        step = self.controller.act(scene.scene, policies=policies or [self.fallback])
+        _bounded_put(self.scene_obs, scene.label, self.perception.observation(scene.scene))
         self._check_observation(scene.label)
         chosen = used[step.policy_index] if used else None
         self.pending = Pending(scene, received, received + self.action_deadline_s, step, used,
@@ -519,6 +506,9 @@ class PlannerNode(Node):
             source, reason = "mirror", f"{p.chosen.name} served with weights not yet mirrored"
         elif self._check_observation(label) is False:
             source, reason = "mirror", f"{p.chosen.name} acted on a wrong observation"
+        elif not np.array_equal(p.step.observation[0], self.scene_obs[label][0]):
+            source, reason = "mirror", ("the estimate differs from the raw reading (sensor "
+                                        "noise): the policy acts on the estimate")
         elif served.action != action:
             source, reason = "mirror", (f"{p.chosen.name} served action {served.action}, its "
                                         f"mirror chose {action}")
@@ -533,7 +523,7 @@ class PlannerNode(Node):
         d = p.step.decision
         payload: dict[str, Any] = {
             "label": str(label), "episode": label.episode, "decision": label.decision,
-            "seed": self.seed, "stamp_s": p.scene.stamp_ns / 1e9,
+            "planner_seed": self.seed, "stamp_s": p.scene.stamp_ns / 1e9,
             "policies": [{"name": e.name, "role": e.role, "weights_sha256": e.mirror_digest,
                           "collision_rate": float(d.collision_rate[i]),
                           "clear_decisions": round(float(d.clear_decisions[i]), 3)}
@@ -542,6 +532,7 @@ class PlannerNode(Node):
             "source": source, "action": action, "accel_mps2": accel,
             "served_action": served.action if served is not None else None,
             "belief": [round(float(x), 6) for x in d.belief.p_aggressive()],
+            "target_ids": p.step.estimate.target_id.tolist(),
             "configurations": d.configurations, "enumerated": d.enumerated,
             "rollout_decisions": d.rollout_decisions,
             "compute_time_ms": round(d.compute_time_s * 1e3, 3),
@@ -561,8 +552,6 @@ class PlannerNode(Node):
         wake = min(self.next_poll, self.next_summary)
         if self.pending is not None:
             wake = min(wake, self.pending.deadline)
-        if self.held is not None:
-            wake = min(wake, self.held[1] + self.episode_event_wait_s)
         for e in self.entries.values():
             if e.was_alive and e.alive_count == 0:     # alive only by its recent actions
                 wake = min(wake, e.active_until)
@@ -572,13 +561,6 @@ class PlannerNode(Node):
         now = time.monotonic()
         if self.pending is not None and now >= self.pending.deadline:
             self._finish(None)
-        if self.held is not None and now >= self.held[1] + self.episode_event_wait_s:
-            scene, received = self.held
-            self.held = None
-            self.diag.problem("no_start_event", f"scene {scene.label}: no start event for "
-                              f"episode {scene.label.episode}; planning unseeded")
-            self._begin_episode(scene.label.episode, None)
-            self._decide(scene, received)
         if now >= self.next_poll:
             self.next_poll = now + self.graph_poll_period_s
             self._poll_graph()
@@ -593,4 +575,4 @@ class PlannerNode(Node):
                 "decisions": self.decisions, **{f"source.{k}": n for k, n in
                                                 sorted(self.sources.items())},
                 "episode": self.episode if self.episode is not None else "",
-                "seed": self.seed if self.seed is not None else ""})
+                "planner_seed": self.seed})

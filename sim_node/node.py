@@ -1,10 +1,14 @@
 """sim_node: the left-turn simulator as a ROS 2 node.
 
-Each decision it publishes /clock (its own simulated time), the perceived scene (/sim/scene),
-the policies' observation (/sim/observation) and the ego's odometry, all labelled
-``e<episode>/d<decision>``; markers at most every ``marker_period_s`` of wall time; episode
-events on /sim/episode. It applies the acceleration of the /planner/command with the current
-label and steps the library's ``Simulator``.
+Each decision it publishes /clock (its own simulated time), what the ego's sensors report
+(``perception.Perception``: contingency_msgs/PerceivedScene on /sim/scene), the policies'
+observation computed from that scene (/sim/observation), the ego's odometry, and the hidden
+truth (mu, desired speeds, exact states: contingency_msgs/GroundTruth, latched, on
+/sim/ground_truth, for the recorder and the evaluation only), all labelled with the decision;
+markers at most every ``marker_period_s`` of wall time; episode events on /sim/episode
+(without mu). It applies the acceleration of the /planner/command with the current label and
+steps the library's ``Simulator``. Sensor noise of episode k draws from
+``perception_rng(seed, k)``, as offline evaluation does.
 
 Modes: ``lockstep`` advances as soon as the command for the current decision arrives; with none
 within ``command_timeout_s`` (wall) it applies the safe fallback (``SafeFallbackPolicy``) and
@@ -25,18 +29,24 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.serialization import serialize_message
 from rosgraph_msgs.msg import Clock
-from sensor_msgs.msg import JointState
 from std_msgs.msg import Float32MultiArray, String
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
-from contingency_ros.episodes import EVALUATION_P_AGGRESSIVE, episode_initial_state
+from contingency_msgs.msg import GroundTruth, PerceivedScene
+from contingency_ros.episodes import (
+    EVALUATION_P_AGGRESSIVE,
+    episode_initial_state,
+    perception_rng,
+)
+from contingency_ros.perception import Perception
 from contingency_ros.ros import qos, topics
 from contingency_ros.ros.convert import (
     MarkerBuilder,
     MessageError,
     SceneCodec,
     clock_msg,
+    ground_truth_msg,
     json_msg,
     observation_msg,
     odom_msg,
@@ -68,13 +78,16 @@ class SimNode(Node):
         self.sim = Simulator(scenario)
         self.dt_ns = round(scenario.timing.decision_dt_s * 1e9)
         self.period_s = 1.0 / (self.realtime_rate_hz or 1.0 / scenario.timing.decision_dt_s)
-        self.codec = SceneCodec(scenario.targets.count, scenario.ego.max_speed_mps)
+        self.perception = Perception(self.sim)
+        self.codec = SceneCodec(scenario.ego.max_speed_mps)
         self.markers = MarkerBuilder(self.sim)
         self.fallback = SafeFallbackPolicy(self.sim)
         self.diag = Diagnostics(self, lambda: time_msg(self.sim_ns))
 
         self.pub_clock = self.create_publisher(Clock, topics.CLOCK, qos.CLOCK)
-        self.pub_scene = self.create_publisher(JointState, topics.SCENE, qos.STATE)
+        self.pub_scene = self.create_publisher(PerceivedScene, topics.SCENE, qos.STATE)
+        self.pub_truth = self.create_publisher(GroundTruth, topics.GROUND_TRUTH,
+                                               qos.GROUND_TRUTH)
         self.pub_obs = self.create_publisher(Float32MultiArray, topics.OBSERVATION, qos.STATE)
         self.pub_odom = self.create_publisher(Odometry, topics.EGO_ODOM, qos.STATE)
         self.pub_markers = self.create_publisher(MarkerArray, topics.MARKERS, qos.MARKERS)
@@ -117,9 +130,11 @@ class SimNode(Node):
         """The first step, observation and serialisation of each type cost tens of ms: pay
         them now rather than in the first decision (a late first realtime tick otherwise)."""
         state = episode_initial_state(self.sim, self.seed, 0, self.p_aggressive)
+        scene = self.perception.sense(state, perception_rng(self.seed, 0), 0)
         label = Label(0, 0)
-        for msg in (self.codec.message(state, label, 0, 0.0),
-                    observation_msg(self.sim.observation(state)[0], label), clock_msg(0),
+        for msg in (self.codec.message(scene, 0),
+                    ground_truth_msg(state, self.seed, 0, scene.target_id, 0),
+                    observation_msg(self.perception.observation(scene)[0], label), clock_msg(0),
                     odom_msg(self.sim.path, 0.0, 0.0, 0), self.markers.message(state, 0),
                     json_msg({}), AccelStamped()):
             serialize_message(msg)
@@ -187,31 +202,29 @@ class SimNode(Node):
     def _begin_episode(self, k: int) -> None:
         self.episode = k
         self.state = episode_initial_state(self.sim, self.seed, k, self.p_aggressive)
-        noisy = self.sim.scenario.observation.target_speed_noise_std_mps > 0.0
-        # Perception noise (if configured) draws from a third stream of the episode's seed;
-        # streams 0 and 1 (episode_rngs) are the scenario draw and the planner's samples.
-        self.perception_rng = (np.random.default_rng([self.seed, k, 2]) if noisy else None)
+        self.perception_rng = perception_rng(self.seed, k)
         self.applied_accel = 0.0
         self.command = None
         self.last_command = None
         self.late_commands = 0
         self.fallback_decisions = 0
         self.pub_episode.publish(json_msg({
-            "event": "start", "episode": k, "seed": self.seed,
-            "mu": self.state.behaviour[0].astype(int).tolist(), "mode": self.mode,
+            "event": "start", "episode": k, "seed": self.seed, "mode": self.mode,
             "sim_time_s": self.sim_ns / 1e9}))
         self._publish_decision()
 
     def _publish_decision(self) -> None:
         assert self.state is not None
-        seen = self.sim.perceive(self.state, self.perception_rng)
+        scene = self.perception.sense(self.state, self.perception_rng, self.episode,
+                                      self.applied_accel)
         self.label = Label(self.episode, int(self.state.decision_index[0]))
         self.command = None
         # Scene and observation first: they start the planner and the policies (the critical
         # path of lockstep); /clock follows at once, stamped with the same time.
-        self.pub_scene.publish(self.codec.message(seen, self.label, self.sim_ns,
-                                                  self.applied_accel))
-        self.pub_obs.publish(observation_msg(self.sim.observation(seen)[0], self.label))
+        self.pub_scene.publish(self.codec.message(scene, self.sim_ns))
+        self.pub_obs.publish(observation_msg(self.perception.observation(scene)[0], self.label))
+        self.pub_truth.publish(ground_truth_msg(self.state, self.seed, self.episode,
+                                                scene.target_id, self.sim_ns))
         self._publish_clock()
         self.pub_odom.publish(odom_msg(self.sim.path, float(self.state.ego_s_m[0]),
                                        float(self.state.ego_v_mps[0]), self.sim_ns))
@@ -261,9 +274,10 @@ class SimNode(Node):
         self.pub_clock.publish(clock_msg(self.sim_ns))
 
     def _fallback_action(self) -> int:
+        """The sim's own safe fallback acts on the true state (it stands in for the vehicle's
+        last-resort controller, not for a planner)."""
         assert self.state is not None
-        seen = self.sim.perceive(self.state, None)
-        return int(self.fallback(self.sim.observation(seen))[0])
+        return int(self.fallback(self.sim.observation(self.state))[0])
 
     # ------------------------------------------------------------------------- commands
     def _on_command(self, msg: AccelStamped) -> None:

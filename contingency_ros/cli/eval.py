@@ -4,8 +4,9 @@ Controllers: pi*, pi1 without and with replay-buffer initialisation, and H-contr
 (pi* + pi1). H-control plans from what the ego perceives only (``perception`` in the scenario:
 noisy positions and speeds of the targets in range), estimating desired speeds and behaviours;
 ``--privileged`` adds the ablation row of the planner that is given every target's true
-desired speed, the unperceived targets and the paper's epsilon_v filter. Every controller drives the same sampled configurations: per seed, ``--configs``
-scenarios with every target's behaviour drawn uniformly from {cooperative, aggressive}. Prints
+desired speed, the unperceived targets and the paper's epsilon_v filter. Every controller
+drives the same sampled configurations: per seed, ``--configs`` scenarios with every target's
+behaviour drawn uniformly from {cooperative, aggressive}. Prints
 the table in Markdown next to the paper's numbers; ``--json`` writes the figures.
 
 Generalisation beyond the training distribution: ``--set targets.count=12``,

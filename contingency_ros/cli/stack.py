@@ -171,6 +171,9 @@ class Stack:
             params: dict[str, Any] = dict(overrides.get(spec.name, {}))
             if spec.executable == "sim_node":
                 params = {**sim_over, **params}
+            elif spec.executable == "planner_node":
+                planner_seed = args.seed if args.planner_seed is None else args.planner_seed
+                params = {"seed": planner_seed, **params}
             elif spec.executable == "policy_node":
                 self.policy_names.append(str(params.get("policy_name",
                                                         spec.params["policy_name"])))
@@ -317,6 +320,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--episodes", type=int, default=10,
                     help="episodes to run (default 10; 0 = until Ctrl-C)")
     ap.add_argument("--seed", type=int, default=0, help="run seed S (default 0)")
+    ap.add_argument("--planner-seed", type=int, default=None,
+                    help="seed of the planner's own sampling stream (default: --seed, which "
+                         "reproduces offline H-control; the planner never sees the sim's seed)")
     ap.add_argument("--mode", choices=("lockstep", "realtime"), default=None,
                     help="sim mode (default: the parameter file's, lockstep)")
     ap.add_argument("--models", default=None,

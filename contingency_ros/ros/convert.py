@@ -19,11 +19,14 @@ from geometry_msgs.msg import AccelStamped, Point
 from nav_msgs.msg import Odometry
 from numpy.typing import NDArray
 from rosgraph_msgs.msg import Clock
-from sensor_msgs.msg import JointState
 from std_msgs.msg import ColorRGBA, Float32MultiArray, MultiArrayDimension, String, UInt8MultiArray
 from visualization_msgs.msg import Marker, MarkerArray
 
+from contingency_msgs.msg import GroundTruth, PerceivedTarget, TargetTruth
+from contingency_msgs.msg import PerceivedScene as PerceivedSceneMsg
+
 from ..geometry import EgoPath
+from ..perception import PerceivedScene, PerceptionError
 from ..simulator import SimState, Simulator
 from .topics import EGO_FRAME, MAP_FRAME, Label, LabelError
 
@@ -58,64 +61,89 @@ def clock_msg(ns: int) -> Clock:
 # --------------------------------------------------------------------------------- scene
 @dataclass(frozen=True)
 class Scene:
-    """A decoded /sim/scene: the perceived state (batch of 1) the planner models."""
+    """A decoded /sim/scene (contingency_msgs/PerceivedScene): what the planner may know."""
 
     label: Label
     stamp_ns: int
-    state: SimState                 # behaviour is unknown to the receiver: zeros
-    applied_accel_mps2: float       # what the sim applied over the step that led here
+    scene: PerceivedScene
 
 
 class SceneCodec:
-    """JointState <-> perceived state. Joint "ego": position = arc length s (m), velocity =
-    speed (m/s), effort = acceleration applied over the previous step (m/s^2, 0 at the start).
-    Joint "target_i": position = distance d before the conflict point (m), velocity = speed
-    (m/s), effort = its cruise (desired) speed (m/s). Behaviours are never sent."""
+    """contingency_msgs/PerceivedScene <-> ``perception.PerceivedScene``. The label of a scene
+    is its ``episode`` and ``decision`` fields; ``header.frame_id`` is the map frame."""
 
-    def __init__(self, target_count: int, max_speed_mps: float) -> None:
-        self.target_count = target_count
-        self.names = ["ego"] + [f"target_{i}" for i in range(target_count)]
+    def __init__(self, max_speed_mps: float, max_targets: int = 1024) -> None:
         # Speeds above this are not physical for this scenario: a corrupted message.
         self._max_speed = 10.0 * max_speed_mps + 100.0
+        self._max_targets = max_targets
 
-    def message(self, seen: SimState, label: Label, stamp_ns: int,
-                applied_accel_mps2: float) -> JointState:
-        msg = JointState()
+    def message(self, scene: PerceivedScene, stamp_ns: int) -> PerceivedSceneMsg:
+        msg = PerceivedSceneMsg()
         msg.header.stamp = time_msg(stamp_ns)
-        msg.header.frame_id = str(label)
-        msg.name = self.names
-        msg.position = [float(seen.ego_s_m[0]), *seen.target_d_m[0].tolist()]
-        msg.velocity = [float(seen.ego_v_mps[0]), *seen.target_v_mps[0].tolist()]
-        msg.effort = [float(applied_accel_mps2), *seen.target_desired_v_mps[0].tolist()]
+        msg.header.frame_id = MAP_FRAME
+        msg.episode = scene.episode
+        msg.decision = scene.decision
+        msg.ego_progress_m = scene.ego_s_m
+        msg.ego_speed_mps = scene.ego_v_mps
+        msg.ego_applied_accel_mps2 = scene.applied_accel_mps2
+        msg.targets = [
+            PerceivedTarget(id=i, distance_m=d, speed_mps=v, distance_variance_m2=dv,
+                            speed_variance_m2ps2=vv)
+            for i, d, v, dv, vv in zip(scene.target_id.tolist(), scene.target_d_m.tolist(),
+                                       scene.target_v_mps.tolist(),
+                                       scene.target_d_var_m2.tolist(),
+                                       scene.target_v_var_m2ps2.tolist(), strict=True)]
         return msg
 
-    def parse(self, msg: JointState) -> Scene:
-        label = _label(msg.header.frame_id, "scene header.frame_id")
-        n = 1 + self.target_count
-        lengths = (len(msg.name), len(msg.position), len(msg.velocity), len(msg.effort))
-        if len(set(lengths)) != 1:
-            raise MessageError(f"scene {label}: inconsistent array lengths name/position/"
-                               f"velocity/effort = {lengths}")
-        if lengths[0] != n:
-            raise MessageError(f"scene {label}: {lengths[0] - 1} targets, the scenario has "
-                               f"{self.target_count}")
-        if list(msg.name) != self.names:
-            raise MessageError(f"scene {label}: joint names {list(msg.name)[:3]}... are not "
-                               f"['ego', 'target_0', ...]")
-        pos = np.asarray(msg.position, dtype=np.float64)
-        vel = np.asarray(msg.velocity, dtype=np.float64)
-        eff = np.asarray(msg.effort, dtype=np.float64)
-        for what, a in (("position", pos), ("velocity", vel), ("effort", eff)):
-            if not np.isfinite(a).all():
-                raise MessageError(f"scene {label}: {what} holds NaN or inf")
-        if vel.min() < 0.0 or vel.max() > self._max_speed or eff[1:].min() < 0.0:
+    def parse(self, msg: PerceivedSceneMsg) -> Scene:
+        label = Label(int(msg.episode), int(msg.decision))
+        targets = list(msg.targets)
+        if len(targets) > self._max_targets:
+            raise MessageError(f"scene {label}: {len(targets)} targets, more than "
+                               f"{self._max_targets}")
+        try:
+            scene = PerceivedScene(
+                episode=label.episode, decision=label.decision,
+                ego_s_m=float(msg.ego_progress_m), ego_v_mps=float(msg.ego_speed_mps),
+                applied_accel_mps2=float(msg.ego_applied_accel_mps2),
+                target_id=np.array([t.id for t in targets], dtype=np.int64),
+                target_d_m=np.array([t.distance_m for t in targets], dtype=np.float64),
+                target_v_mps=np.array([t.speed_mps for t in targets], dtype=np.float64),
+                target_d_var_m2=np.array([t.distance_variance_m2 for t in targets],
+                                         dtype=np.float64),
+                target_v_var_m2ps2=np.array([t.speed_variance_m2ps2 for t in targets],
+                                            dtype=np.float64))
+        except PerceptionError as exc:
+            raise MessageError(f"scene {label}: {str(exc).removeprefix('perceived scene: ')}"
+                               ) from None
+        speeds = [scene.ego_v_mps, *scene.target_v_mps.tolist()]
+        if max(speeds) > self._max_speed:
             raise MessageError(f"scene {label}: speeds outside [0, {self._max_speed:g}] m/s")
-        state = SimState(
-            ego_s_m=pos[:1], ego_v_mps=vel[:1], target_d_m=pos[None, 1:],
-            target_v_mps=vel[None, 1:], target_desired_v_mps=eff[None, 1:],
-            behaviour=np.zeros((1, self.target_count), dtype=np.int8),
-            decision_index=np.array([label.decision], dtype=np.int64), score=np.zeros(1))
-        return Scene(label, time_ns(msg.header.stamp), state, float(eff[0]))
+        return Scene(label, time_ns(msg.header.stamp), scene)
+
+
+# -------------------------------------------------------------------------- ground truth
+def ground_truth_msg(state: SimState, seed: int, episode: int, perceived: NDArray[np.int64],
+                     stamp_ns: int) -> GroundTruth:
+    """The true scene (batch of 1): mu, desired speeds, exact states, and which targets the
+    sensors report (``perceived``: their ids)."""
+    msg = GroundTruth()
+    msg.header.stamp = time_msg(stamp_ns)
+    msg.header.frame_id = MAP_FRAME
+    msg.episode = episode
+    msg.decision = int(state.decision_index[0])
+    msg.seed = seed
+    msg.ego_progress_m = float(state.ego_s_m[0])
+    msg.ego_speed_mps = float(state.ego_v_mps[0])
+    seen = set(perceived.tolist())
+    msg.targets = [
+        TargetTruth(id=i, behaviour=int(b), desired_speed_mps=v0, distance_m=d, speed_mps=v,
+                    perceived=i in seen)
+        for i, (b, v0, d, v) in enumerate(zip(state.behaviour[0].tolist(),
+                                              state.target_desired_v_mps[0].tolist(),
+                                              state.target_d_m[0].tolist(),
+                                              state.target_v_mps[0].tolist(), strict=True))]
+    return msg
 
 
 # --------------------------------------------------------------------------- observation

@@ -1,5 +1,6 @@
-"""An observer of a running stack: episode events, planner decisions, the planner's policy set
-and diagnostics, collected per episode. Used by ``contingency-stack``, the bench and the tests.
+"""An observer of a running stack: episode events, planner decisions, the planner's policy set,
+diagnostics and the ground truth (each episode's mu), collected per episode. Used by
+``contingency-stack``, the bench and the tests; an evaluation tool, so it may read the truth.
 """
 
 from __future__ import annotations
@@ -18,6 +19,8 @@ from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
+
+from contingency_msgs.msg import GroundTruth
 
 from . import qos, topics
 from .convert import MessageError, parse_episode_event, parse_json
@@ -82,6 +85,8 @@ class StackMonitor(Node):
         self.diagnostics: deque[tuple[float, Any]] = deque(maxlen=5000)
         self.create_subscription(String, topics.EPISODE, self._on_episode, qos.EPISODE)
         self.create_subscription(String, topics.DECISION, self._on_decision, qos.DECISION)
+        self.create_subscription(GroundTruth, topics.GROUND_TRUTH, self._on_truth,
+                                 qos.GROUND_TRUTH)
         self.create_subscription(String, topics.PLANNER_POLICIES, self._on_policies, qos.LATCHED)
         self.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self._on_diagnostics,
                                  qos.DIAGNOSTICS)
@@ -102,10 +107,15 @@ class StackMonitor(Node):
             return
         rec = self.record(int(event["episode"]))
         if event["event"] == "start":
-            rec.seed, rec.mu = event.get("seed"), event.get("mu")
+            rec.seed = event.get("seed")
         elif event["event"] == "end":
             rec.end = event
             rec.end_received_s = time.monotonic()
+
+    def _on_truth(self, msg: GroundTruth) -> None:
+        rec = self.record(int(msg.episode))
+        if rec.mu is None:
+            rec.mu = [int(t.behaviour) for t in msg.targets]
 
     def _on_decision(self, msg: String) -> None:
         try:

@@ -37,6 +37,8 @@ EPISODE = _reliable(50, latched=True)
 # Policy advertisement: description and weights are latched, one sample each.
 LATCHED = _reliable(1, latched=True)
 DECISION = _reliable(50)
+# The hidden truth, per decision: latched so that a late recorder gets the current one.
+GROUND_TRUTH = _reliable(10, latched=True)
 DIAGNOSTICS = _reliable(50)
 
 

@@ -1,8 +1,9 @@
 """Topic and service names of the stack, and the decision label that ties messages together.
 
-Every message about decision j of episode k carries the label ``"e<k>/d<j>"``: the scene's
-``header.frame_id``, the observation's and the actions' ``layout.dim[0].label``, the command's
-``header.frame_id``. Labels order as (episode, decision).
+Every message about decision j of episode k carries the label ``"e<k>/d<j>"``: the
+observation's and the actions' ``layout.dim[0].label``, the command's ``header.frame_id``; the
+scene and the ground truth (contingency_msgs) carry it as their ``episode`` and ``decision``
+fields. Labels order as (episode, decision).
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ OBSERVATION = "/sim/observation"
 EGO_ODOM = "/sim/ego_odom"
 MARKERS = "/sim/markers"
 EPISODE = "/sim/episode"
+GROUND_TRUTH = "/sim/ground_truth"  # the hidden truth: recorder and evaluation only
 SIM_START = "/sim/start"            # std_srvs/Trigger: start the episodes (autostart false)
 COMMAND = "/planner/command"
 DECISION = "/planner/decision"
