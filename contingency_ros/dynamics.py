@@ -20,6 +20,36 @@ STEP_PARAMS = (
     "goal_s", "max_decisions", "reward_collision", "reward_step",
 )
 
+# Where each constant sits in the packed array. The kernels index ``params`` only through these
+# (numba reads module-level ints as compile-time constants): reordering or extending the tuple
+# moves them along with it. ``test/test_kernel_params.py`` holds both sides to that. numba's
+# disk cache of a kernel in another file that calls into this one (``rollouts.py``) is keyed
+# on that file alone and keeps the old constants and code: clear ``__pycache__`` after an edit
+# here.
+P_TABLE_DS = STEP_PARAMS.index("table_ds")
+P_SUBSTEPS = STEP_PARAMS.index("substeps")
+P_DT = STEP_PARAMS.index("dt")
+P_EGO_V_MAX = STEP_PARAMS.index("ego_v_max")
+P_LENGTH = STEP_PARAMS.index("length")
+P_CONFLICT_S = STEP_PARAMS.index("conflict_s")
+P_ZONE_EXIT_S = STEP_PARAMS.index("zone_exit_s")
+P_COOP_TRIGGER = STEP_PARAMS.index("coop_trigger")
+P_COOP_EGO_MIN_SPEED = STEP_PARAMS.index("coop_ego_min_speed")
+P_COOP_RANGE = STEP_PARAMS.index("coop_range")
+P_COOP_COMMIT = STEP_PARAMS.index("coop_commit")
+P_COOP_SPEED = STEP_PARAMS.index("coop_speed")
+P_COOP_DECEL = STEP_PARAMS.index("coop_decel")
+P_IDM_A = STEP_PARAMS.index("idm_a")
+P_IDM_B_SQRT2 = STEP_PARAMS.index("idm_b_sqrt2")
+P_IDM_B_MAX = STEP_PARAMS.index("idm_b_max")
+P_IDM_T = STEP_PARAMS.index("idm_T")
+P_IDM_S0 = STEP_PARAMS.index("idm_s0")
+P_IDM_DELTA = STEP_PARAMS.index("idm_delta")
+P_GOAL_S = STEP_PARAMS.index("goal_s")
+P_MAX_DECISIONS = STEP_PARAMS.index("max_decisions")
+P_REWARD_COLLISION = STEP_PARAMS.index("reward_collision")
+P_REWARD_STEP = STEP_PARAMS.index("reward_step")
+
 
 def pack_step_params(**values: float) -> np.ndarray:
     """The kernel's constants as one float64 array, in ``STEP_PARAMS`` order (one argument
@@ -29,6 +59,14 @@ def pack_step_params(**values: float) -> np.ndarray:
 
 OBSERVATION_PARAMS = ("clear_d", "conflict_s", "ego_scale", "speed_scale", "distance_scale",
                       "absent_d", "absent_v")
+
+OBS_CLEAR_D = OBSERVATION_PARAMS.index("clear_d")
+OBS_CONFLICT_S = OBSERVATION_PARAMS.index("conflict_s")
+OBS_EGO_SCALE = OBSERVATION_PARAMS.index("ego_scale")
+OBS_SPEED_SCALE = OBSERVATION_PARAMS.index("speed_scale")
+OBS_DISTANCE_SCALE = OBSERVATION_PARAMS.index("distance_scale")
+OBS_ABSENT_D = OBSERVATION_PARAMS.index("absent_d")
+OBS_ABSENT_V = OBSERVATION_PARAMS.index("absent_v")
 
 
 def pack_observation_params(**values: float) -> np.ndarray:
@@ -50,7 +88,8 @@ def ego_approaches(s: float, v: float, params: np.ndarray) -> bool:
     trigger distance of the conflict point, not yet past the zone, and moving at least the
     speed floor."""
     conflict_s, zone_exit_s, coop_trigger, coop_ego_min_speed = (
-        params[5], params[6], params[7], params[8])
+        params[P_CONFLICT_S], params[P_ZONE_EXIT_S], params[P_COOP_TRIGGER],
+        params[P_COOP_EGO_MIN_SPEED])
     return (conflict_s - s <= coop_trigger) and (s < zone_exit_s) and (v >= coop_ego_min_speed)
 
 
@@ -58,7 +97,7 @@ def ego_approaches(s: float, v: float, params: np.ndarray) -> bool:
 def in_yield_window(d: float, params: np.ndarray) -> bool:
     """A target at distance ``d`` yields (if cooperative and the ego approaches): nearer than
     the yield range and not yet committed."""
-    coop_range, coop_commit = params[9], params[10]
+    coop_range, coop_commit = params[P_COOP_RANGE], params[P_COOP_COMMIT]
     return d > coop_commit and d < coop_range
 
 
@@ -94,8 +133,10 @@ def advance_env(
     planner's rollouts that differ only there share it (``rollouts.py``)."""
     (table_ds, substeps_f, dt, ego_v_max, length, coop_speed, coop_decel, idm_a, idm_b_sqrt2,
      idm_b_max, idm_T, idm_s0, idm_delta) = (
-        params[0], params[1], params[2], params[3], params[4], params[11], params[12],
-        params[13], params[14], params[15], params[16], params[17], params[18])
+        params[P_TABLE_DS], params[P_SUBSTEPS], params[P_DT], params[P_EGO_V_MAX],
+        params[P_LENGTH], params[P_COOP_SPEED], params[P_COOP_DECEL], params[P_IDM_A],
+        params[P_IDM_B_SQRT2], params[P_IDM_B_MAX], params[P_IDM_T], params[P_IDM_S0],
+        params[P_IDM_DELTA])
     substeps = int(substeps_f)
     n_tgt = tgt_d.shape[1]
     n_cells = table_lo.shape[0]
@@ -184,7 +225,8 @@ def step_kernel(
     params: np.ndarray,                              # see ``pack_step_params``
 ) -> None:
     goal_s, max_decisions, reward_collision, reward_step = (
-        params[19], params[20], params[21], params[22])
+        params[P_GOAL_S], params[P_MAX_DECISIONS], params[P_REWARD_COLLISION],
+        params[P_REWARD_STEP])
     n_env, n_tgt = tgt_d.shape
     acc = np.empty(n_tgt)
     sensitive = np.empty(n_tgt, dtype=np.bool_)
@@ -217,10 +259,15 @@ def observe_env(
     out: np.ndarray, row: int,                       # writes out[row, :] (float32)
     obs_params: np.ndarray,                          # see ``pack_observation_params``
 ) -> None:
-    """The observation of environment ``b`` (layout in ``Simulator.observation``)."""
+    """The observation of environment ``b`` (layout in ``Simulator.observation``).
+
+    ``observation.ObservationCodec`` is its numpy twin (``encode``, bit-identical on simulator
+    states) and its inverse (``decode``): change the layout in both, and decode through it
+    rather than indexing the vector."""
     clear_d, conflict_s, ego_scale, speed_scale, distance_scale, absent_d, absent_v = (
-        obs_params[0], obs_params[1], obs_params[2], obs_params[3], obs_params[4],
-        obs_params[5], obs_params[6])
+        obs_params[OBS_CLEAR_D], obs_params[OBS_CONFLICT_S], obs_params[OBS_EGO_SCALE],
+        obs_params[OBS_SPEED_SCALE], obs_params[OBS_DISTANCE_SCALE], obs_params[OBS_ABSENT_D],
+        obs_params[OBS_ABSENT_V])
     n_tgt = tgt_d.shape[1]
     k_obs = (out.shape[1] - 2) // 2
     out[row, 0] = (ego_s[b] - conflict_s) / ego_scale

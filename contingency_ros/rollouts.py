@@ -26,7 +26,7 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-from .dynamics import advance_env, observe_env
+from .dynamics import P_MAX_DECISIONS, advance_env, observe_env
 from .simulator import SimState, Simulator
 
 Policy = Callable[[NDArray[np.float32]], NDArray[np.integer]]
@@ -200,7 +200,7 @@ def advance_rollouts(
     """One decision of the first ``n`` rows; returns how many are still running, compacted to
     the front in order. ``collided[rollout_id]`` is set for rows that collide, and
     ``clear_decisions[rollout_id] = step`` for rows whose ego leaves the conflict zone."""
-    max_decisions = params[20]
+    max_decisions = params[P_MAX_DECISIONS]
     n_tgt = tgt_d.shape[1]
     acc = np.empty(n_tgt)
     sensitive = np.zeros(n_tgt, dtype=np.bool_)

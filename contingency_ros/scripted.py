@@ -1,41 +1,16 @@
 """Hand-written policies over the observation vector: references for tests and benchmarks.
 
 Each is a ``Policy``: observations [B, obs] -> action indices [B]. They read only what a learned
-policy reads (the observation), through the scenario's feature scales.
+policy reads (the observation), decoded by the ``ObservationCodec``.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 from numpy.typing import NDArray
 
+from .observation import ObservationCodec
 from .simulator import Simulator
-
-
-@dataclass(frozen=True)
-class _Features:
-    """Decodes observation vectors back to metres and metres per second."""
-
-    ego_progress_scale_m: float
-    speed_scale_mps: float
-    distance_scale_m: float
-    conflict_s_m: float
-
-    @classmethod
-    def of(cls, sim: Simulator) -> _Features:
-        o = sim.scenario.observation
-        return cls(o.ego_progress_scale_m, o.speed_scale_mps, o.target_distance_scale_m,
-                   sim.path.conflict_s_m)
-
-    def ego(self, obs: NDArray[np.float32]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        s = obs[:, 0].astype(np.float64) * self.ego_progress_scale_m + self.conflict_s_m
-        return s, obs[:, 1].astype(np.float64) * self.speed_scale_mps
-
-    def targets(self, obs: NDArray[np.float32]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        d = obs[:, 2::2].astype(np.float64) * self.distance_scale_m
-        return d, obs[:, 3::2].astype(np.float64) * self.speed_scale_mps
 
 
 class ConstantPolicy:
@@ -58,13 +33,13 @@ class StopBeforeConflictPolicy:
     (targets keep to their lane), never succeeds."""
 
     def __init__(self, sim: Simulator, margin_m: float = 0.5) -> None:
-        self._f = _Features.of(sim)
+        self._codec = ObservationCodec.from_simulator(sim)
         self._accels = sim.accelerations_mps2
         self._stop_s = sim.table.zone_enter_s_m - margin_m
         self._dt = sim.scenario.timing.decision_dt_s
 
     def __call__(self, obs: NDArray[np.float32]) -> NDArray[np.int64]:
-        s, v = self._f.ego(obs)
+        s, v = self._codec.ego_s_m(obs), self._codec.ego_speed_mps(obs)
         return _brake_to_stop_before(s, v, self._stop_s, self._accels, self._dt)
 
 
@@ -89,7 +64,7 @@ class GapAcceptancePolicy:
     brakes to wait before the zone. Once inside the zone it commits at full acceleration."""
 
     def __init__(self, sim: Simulator, gap_s: float) -> None:
-        self._f = _Features.of(sim)
+        self._codec = ObservationCodec.from_simulator(sim)
         self._accels = sim.accelerations_mps2
         self._dt = sim.scenario.timing.decision_dt_s
         self._enter_s = sim.table.zone_enter_s_m
@@ -100,9 +75,10 @@ class GapAcceptancePolicy:
         self.gap_s = float(gap_s)
 
     def __call__(self, obs: NDArray[np.float32]) -> NDArray[np.int64]:
-        s, v = self._f.ego(obs)
-        d, vt = self._f.targets(obs)
-        vt = np.maximum(vt, 0.1)
+        seen = self._codec.decode(obs)
+        # Empty slots count too, as the far, fast target their filler describes.
+        s, v, d = seen.ego_s_m, seen.ego_speed_mps, seen.target_distance_m
+        vt = np.maximum(seen.target_speed_mps, 0.1)
         v_ego = np.maximum(v, 1.0)[:, None]
         t_ego_enter = np.maximum(self._enter_s - s, 0.0)[:, None] / v_ego
         t_ego_exit = np.maximum(self._exit_s - s, 0.0)[:, None] / v_ego
@@ -125,10 +101,7 @@ class SafeFallbackPolicy:
     on its own and never stops inside the zone. Reads only the ego's progress and speed."""
 
     def __init__(self, sim: Simulator) -> None:
-        o = sim.scenario.observation
-        self._progress_scale_m = o.ego_progress_scale_m
-        self._speed_scale_mps = o.speed_scale_mps
-        self._conflict_s_m = sim.path.conflict_s_m
+        self._codec = ObservationCodec.from_simulator(sim)
         self._zone_enter_s_m = sim.table.zone_enter_s_m
         self._hardest_mps2 = float(sim.accelerations_mps2.min())
         self._go = int(np.argmax(sim.accelerations_mps2))
@@ -136,8 +109,7 @@ class SafeFallbackPolicy:
 
     def committed(self, obs: NDArray[np.float32]) -> NDArray[np.bool_]:
         """[B] the ego can no longer stop before the conflict zone."""
-        s = obs[:, 0].astype(np.float64) * self._progress_scale_m + self._conflict_s_m
-        v = obs[:, 1].astype(np.float64) * self._speed_scale_mps
+        s, v = self._codec.ego_s_m(obs), self._codec.ego_speed_mps(obs)
         braking_m = v ** 2 / (2.0 * -self._hardest_mps2)
         return s + braking_m >= self._zone_enter_s_m
 

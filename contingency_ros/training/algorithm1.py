@@ -23,6 +23,7 @@ import numpy as np
 import torch
 
 from ..checkpoint import save_policy
+from ..observation import ObservationCodec
 from ..scenario import Scenario
 from ..simulator import SimState, Simulator
 from . import rbinit
@@ -223,16 +224,14 @@ class ContingencyTrainer:
         if self._reference_cache is not None and self._reference_cache[0] == buf.added:
             return self._reference_cache[1]
         n = self.config.reference_samples
+        codec = ObservationCodec.from_simulator(self.sim)
         if self.config.penalty_phase == "approach":
             idx = buf.latest(len(buf))
-            o = self.scenario.observation
-            exit_progress = (self.sim.table.zone_exit_s_m - self.sim.path.conflict_s_m) \
-                / o.ego_progress_scale_m
-            approach = idx[buf.obs[idx, 0] < exit_progress][:n]
+            approach = idx[codec.ego_before(buf.obs[idx], self.sim.table.zone_exit_s_m)][:n]
             idx = approach if approach.size else idx[:n]
         else:
             idx = buf.latest(n)
-        speeds = buf.obs[idx, 1].astype(np.float64) * self.scenario.observation.speed_scale_mps
+        speeds = codec.ego_speed_mps(buf.obs[idx])
         self._reference_cache = (buf.added, speeds)
         return speeds
 

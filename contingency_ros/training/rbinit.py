@@ -17,15 +17,14 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
+from ..observation import ObservationCodec
 from ..simulator import AGGRESSIVE, SimState, Simulator
 from .replay import ReplayBuffer
 
 
 def eligible_indices(sim: Simulator, buffer: ReplayBuffer) -> NDArray[np.int64]:
     """Buffer indices of observations with the ego not yet past the intersection."""
-    n = len(buffer)
-    scale = sim.scenario.observation.ego_progress_scale_m
-    ego_s = buffer.obs[:n, 0].astype(np.float64) * scale + sim.path.conflict_s_m
+    ego_s = ObservationCodec.from_simulator(sim).ego_s_m(buffer.obs[:len(buffer)])
     return np.flatnonzero(ego_s < sim.table.zone_exit_s_m)
 
 
@@ -36,14 +35,11 @@ def state_from_observation(sim: Simulator, obs: NDArray[np.float32], decision_in
     o = sc.observation
     t = sc.targets
     n = t.count
-    obs = np.asarray(obs, dtype=np.float64)
-    ego_s = obs[0] * o.ego_progress_scale_m + sim.path.conflict_s_m
-    ego_v = obs[1] * o.speed_scale_mps
-    d_obs = obs[2::2] * o.target_distance_scale_m
-    v_obs = obs[3::2] * o.speed_scale_mps
-    # An empty slot holds exactly the padding distance; real targets may be farther than it.
-    present = np.abs(d_obs - o.absent_target_distance_m) > 1e-3
-    d_seen, v_seen = d_obs[present], v_obs[present]
+    seen = ObservationCodec.from_simulator(sim).decode(np.asarray(obs)[None, :])
+    ego_s, ego_v = seen.ego_s_m[0], seen.ego_speed_mps[0]
+    # Real targets may be farther than an empty slot's distance: the mask, not the distance.
+    present = seen.target_present[0]
+    d_seen, v_seen = seen.target_distance_m[0, present], seen.target_speed_mps[0, present]
     k = int(d_seen.size)
     behind = n - k if k == o.targets_observed else 0
     past = n - k - behind
