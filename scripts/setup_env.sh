@@ -18,3 +18,6 @@ if [ ! -f "$stamp" ]; then
   rm -f .venv/.installed-*
   touch "$stamp"
 fi
+# The interface package contingency_msgs (CMake, into .venv); its own stamp makes it a no-op
+# (~0.1 s) when nothing changed.
+bash scripts/build_msgs.sh

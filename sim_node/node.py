@@ -172,6 +172,10 @@ class SimNode(Node):
         self.autostart: bool = declare(self, "autostart", True, describe(
             "Start the episodes once a planner publishes /planner/command; false = wait for a "
             f"call of {topics.SIM_START} (std_srvs/Trigger).", read_only=True))
+        self.publish_ground_truth: bool = declare(self, "ground_truth", True, describe(
+            f"Publish the hidden truth (mu, desired speeds, exact states) on "
+            f"{topics.GROUND_TRUTH} for the recorder and the evaluation; the planner never "
+            "reads it.", read_only=True))
         self.exit_when_done: bool = declare(self, "exit_when_done", False, describe(
             "Exit after the last episode instead of idling.", read_only=True))
         self.diagnostics_period_s: float = declare(self, "diagnostics_period_s", 1.0, describe(
@@ -223,8 +227,9 @@ class SimNode(Node):
         # path of lockstep); /clock follows at once, stamped with the same time.
         self.pub_scene.publish(self.codec.message(scene, self.sim_ns))
         self.pub_obs.publish(observation_msg(self.perception.observation(scene)[0], self.label))
-        self.pub_truth.publish(ground_truth_msg(self.state, self.seed, self.episode,
-                                                scene.target_id, self.sim_ns))
+        if self.publish_ground_truth:
+            self.pub_truth.publish(ground_truth_msg(self.state, self.seed, self.episode,
+                                                    scene.target_id, self.sim_ns))
         self._publish_clock()
         self.pub_odom.publish(odom_msg(self.sim.path, float(self.state.ego_s_m[0]),
                                        float(self.state.ego_v_mps[0]), self.sim_ns))
