@@ -1,25 +1,35 @@
-"""Planner decision time (Algorithm 2), batched vs a plain Python loop, on one CPU thread.
+"""Decision time of H-control (estimator + Algorithm 2), batched vs a plain Python loop, on one
+CPU thread.
 
 Two policies (64x64 MLP Q-networks, random weights unless --models names trained ones) are rolled
-out from realistic mid-episode states: scenarios with mixed behaviours advanced by a gap-acceptance
-driver for 1-8 decisions, with the belief updated along the way.
+out from realistic mid-episode situations: scenarios with mixed behaviours advanced by a
+gap-acceptance driver for 1-8 decisions, every decision perceived through ``Perception`` (the
+scenario's sensor model; ``--set perception.speed_noise_std_mps=0.5`` for a noisy one) and fed
+to a ``SceneEstimator``, so that the planner starts from the estimate and belief it would have.
 
-* ``decide M=...``: the full decision of the product path (belief sampling, rollouts, argmin)
-  with the planner's sample count set to M. With N = 8 targets the support has at most 256
-  members, so from M = 256 on it is enumerated exactly and M no longer changes the work.
+* ``estimator update``: ``SceneEstimator.update`` on the situation's newest scene, after the
+  earlier scenes of its episode (untimed): the per-track filter and the posterior over
+  (behaviour, desired speed), one decision's worth.
+* ``decide M=...``: the full decision, ``HierarchicalController.act`` on the newest scene:
+  the estimator update, belief sampling, rollouts, argmin and the chosen policy's action, with
+  the planner's sample count set to M. With N = 8 targets the support has at most 256 members,
+  so from M = 256 on it is enumerated exactly and M no longer changes the work.
 * ``rollouts M=...``: the rollout engine handed exactly M configurations (drawn from the
   belief with replacement), to show how the cost grows with M. The product engine merges the
   duplicates (their weights add) and shares the steps of rollouts that have not yet diverged;
   ``plain`` rolls every configuration out on its own, duplicates included, as the first
   engine did: the same estimates, for comparison.
 * ``decide M=10000 N=14``: 14 targets, so the support (up to 16,384 members) exceeds M and the
-  planner rolls out 10,000 distinct configurations.
+  planner rolls out 10,000 distinct configurations (the full decision, as above).
 * ``loop baseline``: Algorithm 2 as written: for each policy, for each sampled mu, simulate one
-  environment step by step, calling the policy on one observation at a time. Same states, same
-  configurations as ``decide``, on a subset of the states (it is slow).
+  environment step by step, calling the policy on one observation at a time. Same estimated
+  states, same configurations as the batched rollouts it is compared with, on a subset of the
+  situations (it is slow).
 
-Prints a table, then one JSON line with p50_ms_m200, p99_ms_m200 (decide M=200), p99_ms_m10000
-(the engine on exactly 10,000 configurations), speedup_vs_loop_m200, and the other rows' p99.
+Prints a table, then one JSON line with p50_ms_m200, p99_ms_m200 (the full decision at
+M=200, estimator included), p50/p99_ms_estimator, p99_ms_planner_m200 (the planner alone),
+p99_ms_m10000 (the engine on exactly 10,000 configurations), speedup_vs_loop_m200, and the
+other rows' p99.
 """
 
 from __future__ import annotations
@@ -35,13 +45,18 @@ import json
 import sys
 import time
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 import torch
 from tqdm import tqdm as _tqdm
 
-from contingency_ros.belief import Belief, sample_configurations, update_belief
+from contingency_ros.belief import Belief, sample_configurations
+from contingency_ros.controller import HierarchicalController
+from contingency_ros.episodes import perception_rng
+from contingency_ros.estimation import SceneEstimate, SceneEstimator
 from contingency_ros.greedy_policy import GreedyQPolicy
+from contingency_ros.perception import PerceivedScene, Perception
 from contingency_ros.planner import ContingencyPlanner, Policy
 from contingency_ros.qnetwork import QNetwork
 from contingency_ros.scenario import load_scenario
@@ -54,23 +69,89 @@ def tqdm(it, **kw):  # type: ignore[no-untyped-def]
     return _tqdm(it, disable=not sys.stderr.isatty(), **kw)
 
 
-def mid_episode_states(sim: Simulator, count: int, seed: int) -> list[tuple[SimState, Belief]]:
+@dataclass(frozen=True)
+class Situation:
+    """One decision to time: the perceived scenes of its episode so far (the newest last) and
+    the estimate they lead to (what the planner rolls out from)."""
+
+    scenes: tuple[PerceivedScene, ...]
+    estimate: SceneEstimate
+
+    @property
+    def state(self) -> SimState:
+        return self.estimate.state
+
+    @property
+    def belief(self) -> Belief:
+        return self.estimate.belief
+
+
+def mid_episode_situations(sim: Simulator, count: int, seed: int) -> list[Situation]:
     rng = np.random.default_rng(seed)
     driver = GapAcceptancePolicy(sim, gap_s=0.0)
-    out: list[tuple[SimState, Belief]] = []
+    perception = Perception(sim)
+    estimator = SceneEstimator(sim)
+    out: list[Situation] = []
+    episode = 0
     while len(out) < count:
         state = sim.sample_initial_state(rng, 1, p_aggressive=0.5)
-        belief = Belief.uniform(state.target_count)
+        noise = perception_rng(seed, episode)
+        estimator.reset()
+        scenes = [perception.sense(state, noise, episode)]
+        estimate = estimator.update(scenes[-1])
         for _ in range(int(rng.integers(1, 9))):
-            previous = state.copy()
             action = int(driver(sim.observation(state))[0])
             res = sim.step(state, np.array([action]))
             if res.terminated[0] or res.truncated[0]:
                 break
-            belief = update_belief(sim, belief, previous, action, state).belief
+            scenes.append(perception.sense(state, noise, episode,
+                                           float(sim.accelerations_mps2[action])))
+            estimate = estimator.update(scenes[-1])
         else:
-            out.append((state, belief))
+            out.append(Situation(tuple(scenes), estimate))
+        episode += 1
     return out
+
+
+def replay(estimator: SceneEstimator, situation: Situation) -> None:
+    """Bring ``estimator`` to the decision before the situation's newest scene."""
+    estimator.reset()
+    for scene in situation.scenes[:-1]:
+        estimator.update(scene)
+
+
+def time_estimator(sim: Simulator, situations: Sequence[Situation]) -> list[float]:
+    estimator = SceneEstimator(sim)
+    times = []
+    for situation in tqdm(situations, desc="estimator", leave=False):
+        replay(estimator, situation)
+        t0 = time.perf_counter()
+        estimate = estimator.update(situation.scenes[-1])
+        times.append(time.perf_counter() - t0)
+        if not np.array_equal(estimate.state.target_d_m, situation.state.target_d_m):
+            print("WARNING: the replayed estimate differs", file=sys.stderr)
+    return times
+
+
+def time_decisions(sim: Simulator, situations: Sequence[Situation], policies: Sequence[Policy],
+                   samples: int, rng: np.random.Generator, desc: str,
+                   ) -> tuple[list[float], list[float], list[int], list[int], list[bool]]:
+    """The full decision (``HierarchicalController.act``) on each situation's newest scene:
+    total and planner-only times, configurations, rollout depth, enumerated."""
+    controller = HierarchicalController(sim, policies, rng, ContingencyPlanner(sim, samples),
+                                        SceneEstimator(sim))
+    total, planner, sizes, steps, enumerated = [], [], [], [], []
+    for situation in tqdm(situations, desc=desc, leave=False):
+        replay(controller.estimator, situation)
+        t0 = time.perf_counter()
+        step = controller.act(situation.scenes[-1])
+        total.append(time.perf_counter() - t0)
+        d = step.decision
+        planner.append(d.compute_time_s)
+        sizes.append(d.configurations)
+        steps.append(d.rollout_decisions)
+        enumerated.append(d.enumerated)
+    return total, planner, sizes, steps, enumerated
 
 
 def random_policies(sim: Simulator, seed: int) -> list[Policy]:
@@ -106,46 +187,54 @@ def percentiles(ts: list[float]) -> tuple[float, float, float]:
 
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    ap.add_argument("--decisions", type=int, default=200, help="states timed per M (>= 200)")
+    ap.add_argument("--decisions", type=int, default=200,
+                    help="situations timed per row (>= 200)")
     ap.add_argument("--loop-states", type=int, default=40,
-                    help="states on which the slow loop baseline runs")
+                    help="situations on which the slow loop baseline runs")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--scenario", default=None,
                     help="scenario YAML (default: the packaged one); e.g. an earlier version, "
                          "to compare state distributions on the same engine")
+    ap.add_argument("--set", dest="overrides", action="append", default=[],
+                    metavar="FIELD=VALUE",
+                    help="override a scenario value, e.g. perception.speed_noise_std_mps=0.5")
     ap.add_argument("--models", default=None,
                     help="directory with trained pi_star / pi1_rbinit checkpoints to use instead "
                          "of random weights")
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
-    sim = Simulator(load_scenario(args.scenario))
+    sim = Simulator(load_scenario(args.scenario, args.overrides))
     if args.models:
         from contingency_ros.checkpoint import load_policy
+        other = args.scenario is not None or bool(args.overrides)
         policies: list[Policy] = [load_policy(f"{args.models}/{n}.safetensors", sim.scenario,
-                                              allow_other_scenario=args.scenario is not None)
+                                              allow_other_scenario=other)
                                   for n in ("pi_star", "pi1_rbinit")]
     else:
         policies = random_policies(sim, args.seed)
-    states = mid_episode_states(sim, args.decisions, args.seed)
+    situations = mid_episode_situations(sim, args.decisions, args.seed)
     rng = np.random.default_rng(args.seed)
     rows: list[tuple[str, float, float, float, str]] = []
 
-    planner = ContingencyPlanner(sim, samples=200)
-    planner.decide(*states[0], policies, rng)   # compile / warm up
+    time_decisions(sim, situations[:5], policies, 200, rng, "warm up")   # compile / warm up
+    time_estimator(sim, situations[:5])
+    estimator_row = percentiles(time_estimator(sim, situations))
+    tracks = np.mean([s.estimate.target_id.size for s in situations])
+    rows.append(("estimator update", *estimator_row,
+                 f"{tracks:.1f} tracks x 2 behaviours x "
+                 f"{sim.scenario.belief.desired_speed_hypotheses} desired speeds, "
+                 f"belief.update = {sim.scenario.belief.update}"))
     decide: dict[int, tuple[float, float, float]] = {}
+    planner_only: dict[int, tuple[float, float, float]] = {}
     for m in (200, 1000, 10000):
-        planner = ContingencyPlanner(sim, samples=m)
-        times, sizes, steps, enumerated = [], [], [], []
-        for state, belief in tqdm(states, desc=f"decide M={m}", leave=False):
-            d = planner.decide(state, belief, policies, rng)
-            times.append(d.compute_time_s)
-            sizes.append(d.configurations)
-            steps.append(d.rollout_decisions)
-            enumerated.append(d.enumerated)
-        decide[m] = percentiles(times)
+        total, plan, sizes, steps, enumerated = time_decisions(
+            sim, situations, policies, m, rng, f"decide M={m}")
+        decide[m] = percentiles(total)
+        planner_only[m] = percentiles(plan)
         rows.append((f"decide M={m}", *decide[m],
-                     f"mean {np.mean(sizes):.0f} configs ({np.mean(enumerated):.0%} enumerated),"
-                     f" {np.mean(steps):.1f} decisions deep"))
+                     f"planner alone p50/p99 {planner_only[m][0]:.2f}/{planner_only[m][1]:.2f};"
+                     f" mean {np.mean(sizes):.0f} configs ({np.mean(enumerated):.0%} "
+                     f"enumerated), {np.mean(steps):.1f} decisions deep"))
 
     # The engine on exactly M configurations, drawn from the belief with replacement: shared
     # (the product path: duplicates merged, shared steps) and every rollout on its own.
@@ -154,8 +243,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         planner = ContingencyPlanner(sim, share=share)
         for m in (200, 1000, 10000):
             times, simulated, policy_rows, distinct = [], [], [], []
-            for state, belief in tqdm(states, desc=f"rollouts M={m} share={share}",
-                                      leave=False):
+            for situation in tqdm(situations, desc=f"rollouts M={m} share={share}",
+                                  leave=False):
+                state, belief = situation.state, situation.belief
                 mu = _configs_with_replacement(belief, m, rng)
                 w = np.full(m, 1.0 / m)
                 t0 = time.perf_counter()
@@ -173,20 +263,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     # More targets than the support-free case can hold: 14 targets, so at M = 10,000 the
     # configurations are distinct draws without replacement rather than an enumeration.
     wide_sim = Simulator(sim.scenario.replace(**{"targets.count": 14}))
-    wide_states = mid_episode_states(wide_sim, max(20, args.decisions // 4), args.seed)
-    wide = ContingencyPlanner(wide_sim, samples=10000)
-    times, sizes = [], []
-    for state, belief in tqdm(wide_states, desc="decide M=10000, 14 targets", leave=False):
-        d = wide.decide(state, belief, policies, rng)
-        times.append(d.compute_time_s)
-        sizes.append(d.configurations)
+    wide_situations = mid_episode_situations(wide_sim, max(20, args.decisions // 4), args.seed)
+    times, _, sizes, _, _ = time_decisions(wide_sim, wide_situations, policies, 10000, rng,
+                                           "decide M=10000, 14 targets")
     wide_row = percentiles(times)
     rows.append(("decide M=10000 N=14", *wide_row,
-                 f"{len(wide_states)} states, mean {np.mean(sizes):.0f} distinct configs"))
+                 f"{len(wide_situations)} situations, mean {np.mean(sizes):.0f} distinct "
+                 "configs"))
 
     planner = ContingencyPlanner(sim, samples=200)
     batched, looped = [], []
-    for state, belief in tqdm(states[:args.loop_states], desc="loop baseline", leave=False):
+    for situation in tqdm(situations[:args.loop_states], desc="loop baseline", leave=False):
+        state, belief = situation.state, situation.belief
         relevant = state.target_d_m[0] >= sim.table.clear_d_m
         mu, w, _ = sample_configurations(belief, 200, rng, relevant)
         t0 = time.perf_counter()
@@ -201,9 +289,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     _, _, bmean = percentiles(batched)
     speedup = lmean / bmean
     rows.append(("loop baseline M=200", lp50, lp99, lmean,
-                 f"{len(looped)} states; batched on same: mean {bmean:.2f} ms"))
+                 f"{len(looped)} situations; batched on same: mean {bmean:.2f} ms"))
 
-    print(f"\nplanner decision time, 2 policies, 1 thread, {len(states)} mid-episode states")
+    print(f"\nH-control decision time (estimator + planner), 2 policies, 1 thread, "
+          f"{len(situations)} mid-episode situations")
     print(f"{'case':<26}{'p50 ms':>10}{'p99 ms':>10}{'mean ms':>10}  notes")
     for name, p50, p99, mean, note in rows:
         print(f"{name:<26}{p50:>10.2f}{p99:>10.2f}{mean:>10.2f}  {note}")
@@ -211,6 +300,9 @@ def main(argv: Sequence[str] | None = None) -> int:
           f"(targets: p99 <= 3 ms at M=200, <= 50 ms at M=10000, speed-up >= 50x)")
     print(json.dumps({
         "p50_ms_m200": round(decide[200][0], 3), "p99_ms_m200": round(decide[200][1], 3),
+        "p50_ms_estimator": round(estimator_row[0], 3),
+        "p99_ms_estimator": round(estimator_row[1], 3),
+        "p99_ms_planner_m200": round(planner_only[200][1], 3),
         "p99_ms_m10000": round(engine[10000, True][1], 3),
         "speedup_vs_loop_m200": round(speedup, 1),
         "p99_ms_decide_m1000": round(decide[1000][1], 3),
@@ -222,7 +314,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def _configs_with_replacement(belief: Belief, m: int, rng: np.random.Generator) -> np.ndarray:
-    probs = belief.probabilities()
+    probs = belief.probabilities
     return (rng.random((m, belief.target_count)) < probs[:, 1][None, :]).astype(np.int8)
 
 

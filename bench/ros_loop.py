@@ -59,19 +59,10 @@ def cpu_shares(stack: Stack, window_s: float) -> dict[str, float]:
 
 
 def make_models(directory: Path) -> Path:
-    import torch
+    from contingency_ros.ros.testing import write_checkpoints
 
-    from contingency_ros.checkpoint import save_policy
-    from contingency_ros.qnetwork import QNetwork
-    from contingency_ros.scenario import load_scenario
-
-    sc = load_scenario()
-    for i, (name, role) in enumerate((("pi_star", "optimal"), ("pi1_rbinit", "contingency"))):
-        torch.manual_seed(i)
-        net = QNetwork(sc.observation.size, len(sc.ego.accelerations_mps2))
-        save_policy(directory / name, net, name=name, role=role, scenario=sc, training={},
-                    seed=i)
-    return directory
+    return write_checkpoints(directory, [("pi_star", "optimal", 0),
+                                         ("pi1_rbinit", "contingency", 1)])
 
 
 def shipped_models() -> Path | None:
@@ -95,9 +86,9 @@ class Probe:
     def __init__(self, stack: Stack) -> None:
         from geometry_msgs.msg import AccelStamped
         from rclpy.node import Node
-        from sensor_msgs.msg import JointState
         from std_msgs.msg import Float32MultiArray
 
+        from contingency_msgs.msg import PerceivedScene
         from contingency_ros.ros import qos, topics
 
         assert stack.monitor is not None
@@ -111,12 +102,12 @@ class Probe:
         def on_cmd(m: AccelStamped) -> None:
             self.cmd.setdefault(m.header.frame_id, time.monotonic())
 
-        def on_scene(m: JointState) -> None:
+        def on_scene(m: PerceivedScene) -> None:
             self.scene_times.append(time.monotonic())
 
         self.node.create_subscription(Float32MultiArray, topics.OBSERVATION, on_obs, qos.STATE)
         self.node.create_subscription(AccelStamped, topics.COMMAND, on_cmd, qos.STATE)
-        self.node.create_subscription(JointState, topics.SCENE, on_scene, qos.STATE)
+        self.node.create_subscription(PerceivedScene, topics.SCENE, on_scene, qos.STATE)
         stack.monitor.executor_.add_node(self.node)
 
     def latencies_ms(self) -> np.ndarray:

@@ -151,11 +151,12 @@ def _distinct_weighted_codes(p_aggressive: NDArray[np.float64], count: int,
     peaked belief may have fewer than ``count`` members worth drawing: after a few rounds the
     distinct ones drawn so far are returned."""
     weights = np.int64(1) << np.arange(p_aggressive.size, dtype=np.int64)
-    chosen: dict[int, None] = {}
+    drawn = np.empty(0, dtype=np.int64)
     for _ in range(_WEIGHTED_ROUNDS):
         draws = rng.random((2 * count, p_aggressive.size)) < p_aggressive[None, :]
-        for c in (draws.astype(np.int64) @ weights).tolist():
-            chosen.setdefault(int(c), None)
-            if len(chosen) == count:
-                return np.array(list(chosen), dtype=np.int64)
-    return np.array(list(chosen), dtype=np.int64)
+        drawn = np.concatenate([drawn, draws.astype(np.int64) @ weights])
+        _, first = np.unique(drawn, return_index=True)
+        if first.size >= count:
+            break
+    # Distinct codes in the order they were first drawn, the first ``count`` of them.
+    return drawn[np.sort(first)[:count]]

@@ -2,8 +2,8 @@
 
 ``<name>.safetensors`` holds only tensors (no pickled objects). ``<name>.json`` holds the role,
 the observation layout and action set the network was trained with, the network shape, the
-scenario digest, the training configuration, the seed, and the SHA-256 of the weights. Loading
-verifies all of it against the scenario in use and refuses a mismatch with a message that says
+scenario digest (``Scenario.policy_digest``: the sections training reads), the training
+configuration, the seed, and the SHA-256 of the weights. Loading verifies all of it against the scenario in use and refuses a mismatch with a message that says
 what differs.
 
 Loading needs numpy and safetensors only, not torch (a policy node starts without paying for
@@ -141,7 +141,7 @@ def save_policy(path: str | Path, net: QNetwork, *, name: str, role: str, scenar
         "actions_mps2": list(scenario.ego.accelerations_mps2),
         "network": {"type": "mlp_relu", "observation_size": net.observation_size,
                     "n_actions": net.n_actions, "hidden_sizes": list(net.hidden_sizes)},
-        "scenario_sha256": scenario.digest(),
+        "scenario_sha256": scenario.policy_digest(),
         "training": dict(training),
         "seed": seed,
         "weights_sha256": weights_digest(tensors),
@@ -191,9 +191,11 @@ def decode_checkpoint(weights: bytes, metadata_text: str, scenario: Scenario | N
         if [float(a) for a in meta["actions_mps2"]] != list(scenario.ego.accelerations_mps2):
             raise CheckpointError(f"{source}: trained on actions {meta['actions_mps2']} m/s^2, "
                                   f"the scenario has {list(scenario.ego.accelerations_mps2)}")
-        if not allow_other_scenario and meta["scenario_sha256"] != scenario.digest():
+        want = scenario.policy_digest()
+        if not allow_other_scenario and meta["scenario_sha256"] != want:
             raise CheckpointError(f"{source}: trained on scenario {meta['scenario_sha256'][:12]}"
-                                  f"..., the scenario in use is {scenario.digest()[:12]}...; "
+                                  f"..., the scenario in use is {want[:12]}... (the sections "
+                                  "training reads: all but perception, belief, planner); "
                                   "retrain, or allow another scenario explicitly")
     if not isinstance(meta["network"], dict) or meta["network"].get("type") != "mlp_relu":
         raise CheckpointError(f"{source}: network {meta['network']!r} is not an 'mlp_relu'")

@@ -63,7 +63,9 @@ class HierarchicalController:
         """
         pols = self.policies if policies is None else list(policies)
         estimate = self.estimator.update(scene, truth)
-        decision = self.planner.decide(estimate.state, estimate.belief, pols, self.rng)
+        # The privileged ablation is the planner without the boundary: no margin either.
+        std = (None, None) if self.privileged else (estimate.d_std_m, estimate.v_std_mps)
+        decision = self.planner.decide(estimate.state, estimate.belief, pols, self.rng, *std)
         observation = self.sim.observation(estimate.state)
         action = int(pols[decision.chosen](observation)[0])
         return ControlStep(action, decision.chosen, decision, estimate, observation)

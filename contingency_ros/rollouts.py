@@ -89,11 +89,15 @@ def merge_configurations(mu: NDArray[np.int8], weights: NDArray[np.float64],
 
 def rollout(sim: Simulator, state: SimState, mu: NDArray[np.int8],
             weights: NDArray[np.float64], policies: Sequence[Policy], horizon_decisions: int,
-            share: bool = True) -> RolloutResult:
+            share: bool = True, margin_m: Callable[[int], float] | None = None,
+            ) -> RolloutResult:
     """Roll every policy out from ``state`` (B = 1) under every configuration ``mu`` [S, N]
     for at most ``horizon_decisions`` decisions. ``share=False`` rolls every configuration out
     on its own, duplicates included, and calls the policies on every observation: the same
-    estimates, for tests and benchmarks."""
+    estimates, for tests and benchmarks. ``margin_m(step)`` (default none) widens every
+    target's collision interval by that many metres at each end during decision ``step``
+    (0-based) of the rollouts: the planner's allowance for what it does not know exactly of the
+    targets' positions."""
     if state.batch_size != 1:
         raise ValueError(f"rollouts start from one environment, got {state.batch_size}")
     if mu.ndim != 2 or mu.shape[1] != state.target_count:
@@ -131,11 +135,16 @@ def rollout(sim: Simulator, state: SimState, mu: NDArray[np.int8],
                 unique_action[lo:hi] = actions
         policy_rows += n_unique
         _check_action_range(unique_action[:n_unique], sim.n_actions)
+        table_lo, table_hi = sim.table.d_lo_m, sim.table.d_hi_m
+        if margin_m is not None:
+            m = float(margin_m(steps))
+            if m > 0.0:
+                table_lo, table_hi = table_lo - m, table_hi + m
         n = advance_rollouts(
             n, batch.ego_s_m, batch.ego_v_mps, batch.target_d_m, batch.target_v_mps,
             batch.target_desired_v_mps, batch.behaviour, batch.decision_index, rollout_id,
             unique_index, unique_action, sim.accelerations_mps2, collided, clear_decisions,
-            steps + 1, sim.table.d_lo_m, sim.table.d_hi_m, sim.step_params,
+            steps + 1, table_lo, table_hi, sim.step_params,
             sim.table.zone_exit_s_m, share, counts)
         steps += 1
     return RolloutResult(configs, w, collided.reshape(n_pol, n_cfg),

@@ -144,6 +144,7 @@ class PlannerConfig:
     samples: int = field(metadata={"ge": 1})
     horizon_decisions: int = field(metadata={"ge": 1})
     break_ties_by_progress: bool = field()
+    uncertainty_margin_sigmas: float = field(metadata=_GE0)
 
 
 @dataclass(frozen=True)
@@ -171,6 +172,14 @@ class Scenario:
         text = json.dumps(self.to_dict(), sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(text.encode()).hexdigest()
 
+    def policy_digest(self) -> str:
+        """SHA-256 of the sections a policy's training reads — everything but ``perception``,
+        ``belief`` and ``planner`` (training sees exact perception and no planner): what a
+        checkpoint names, so that a sensor, belief or planner setting never invalidates it."""
+        data = {k: v for k, v in self.to_dict().items() if k not in _NOT_TRAINED_ON}
+        text = json.dumps(data, sort_keys=True, separators=(",", ":"))
+        return hashlib.sha256(text.encode()).hexdigest()
+
     def replace(self, **changes: Any) -> Scenario:
         """A copy with dotted-path changes, validated: ``replace(**{"targets.count": 12})``."""
         data = self.to_dict()
@@ -185,6 +194,9 @@ class Scenario:
                 raise ScenarioError(f"unknown scenario field '{dotted}'")
             node[leaf] = value
         return scenario_from_dict(data)
+
+
+_NOT_TRAINED_ON = ("perception", "belief", "planner")
 
 
 def _check_cross_fields(s: Scenario) -> None:

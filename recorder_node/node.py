@@ -7,13 +7,15 @@ unless one is best effort, transient_local if all are), and hands the bytes to
 
 * ``start`` k opens ``<date>_e<k>_s<seed>.recording.mcap`` and writes into it the latest message
   of every latched topic seen so far (policy descriptions and weights, the planner's policy
-  set), stamped with the start, so that each file stands alone;
+  set), stamped with the start, so that each file stands alone; not a labelled one (the
+  latched ``/sim/ground_truth``): that belongs to the episode its label names, and is filed
+  by its label when it arrives;
 * a message goes to the file of the episode its label (``e<k>/d<j>``, ``contingency_ros.bag.
   labels``) names while that file is open, else to the latest episode's file; before the first
   start it is counted as outside any episode and not written (latched topics are kept);
 * ``end`` k writes the event; the file stays open ``close_grace_s`` for the last messages of
   other processes, then is closed and renamed ``..._<outcome>.mcap``. An episode whose events
-  came from the latched history (no live message in between) leaves no file.
+  came from the latched history (no message of a volatile topic in between) leaves no file.
 
 Every ``flush_period_s`` the chunk being filled is finished and handed to the OS, so a
 SIGKILLed recorder loses at most that much; SIGINT/SIGTERM closes every open file cleanly
@@ -99,7 +101,7 @@ class EpisodeFile:
     seed: int | None
     base: str
     writer: BagWriter
-    live: int = 0                 # messages other than events and repeated latched ones
+    live: int = 0                 # messages of volatile (not latched) topics
     ended_at: float | None = None     # monotonic time of the end event
     outcome: str | None = None
     chunk_open_since: float | None = None
@@ -186,7 +188,8 @@ class RecorderNode(Node):
             float_range=(0.05, 3600.0)))
         self.repeat_latched: bool = declare(self, "repeat_latched", True, describe(
             "Write the latest message of every latched topic at the start of each episode's "
-            "file.", read_only=True))
+            "file (not a labelled one: it goes to its episode's file by its label).",
+            read_only=True))
 
     # ------------------------------------------------------------------------- discovery
     def _wanted(self, topic: str) -> bool:
@@ -267,7 +270,8 @@ class RecorderNode(Node):
                         self.outside_episode += 1
                     return
             self._write(f, st, data, now)
-            f.live += 1
+            if not st.latched:
+                f.live += 1
         return on_message
 
     def _ahead(self, episode: int) -> bool:
@@ -292,7 +296,8 @@ class RecorderNode(Node):
                     self.outside_episode += 1
                 else:
                     self._write(f, st, data, t_ns)
-                    f.live += 1
+                    if not st.latched:
+                        f.live += 1
 
     def _check_gap(self, st: TopicState, label: tuple[int, int]) -> None:
         last = st.last_label
@@ -359,13 +364,15 @@ class RecorderNode(Node):
                            time.monotonic() - self.episode_subscribed_at < HISTORY_WINDOW_S)
         if self.repeat_latched:
             for other in self.topics.values():
-                if other.latched and other.last_data is not None and other is not st:
+                if (other.latched and other.last_data is not None and other is not st
+                        and (other.labeler is None or other.labeler(other.last_data) is None)):
                     self._write(f, other, other.last_data, now_ns)
         self._write(f, st, data, now_ns)
         self.pending_since.pop(k, None)
         for other, raw, t_ns in self.pending.pop(k, []):
             self._write(f, other, raw, t_ns)
-            f.live += 1
+            if not other.latched:
+                f.live += 1
 
     def _on_end(self, k: int, outcome: str, st: TopicState, data: bytes, now_ns: int) -> None:
         f = self.files.get(k)

@@ -18,6 +18,7 @@ It warns about YAML values that no table row documents, and rows naming no YAML 
 from __future__ import annotations
 
 import argparse
+import math
 import re
 import sys
 from pathlib import Path
@@ -109,6 +110,9 @@ def derived_numbers(sim: Simulator) -> list[tuple[str, str, str]]:
     g = sc.geometry
     crossing = table.zone_exit_s_m - (table.zone_enter_s_m - 0.5)
     sx, sy, _ = path.pose(np.array([0.0]))
+    kappa, threshold = sc.belief.max_likelihood_ratio, sc.belief.support_threshold
+    readings_to_decide = math.floor(math.log((1.0 - threshold) / threshold)
+                                    / math.log(kappa)) + 1
     rows: list[tuple[str, str, str]] = [
         ("ego start position", f"({sx[0]:.2f}, {sy[0]:.2f}) m, heading north",
          "`EgoPath.pose(0)`"),
@@ -140,6 +144,11 @@ def derived_numbers(sim: Simulator) -> list[tuple[str, str, str]]:
         ("observation size", f"{sc.observation.size}", "2 + 2K"),
         ("belief support at t = 0", f"2^{t.count} = {2 ** t.count}",
          "`Belief.uniform(N).size`"),
+        ("behaviour probability after one reading, at least",
+         f"1/(1 + κ) = {1.0 / (1.0 + kappa):.4f} (support threshold {threshold:g})",
+         "κ = `belief.max_likelihood_ratio`: from p = 1/2, one reading moves the odds by ≤ κ"),
+        ("revealing readings to decide a behaviour", f"{readings_to_decide}",
+         "smallest n with 1/(1 + κ^n) < support threshold"),
         ("cooperative targets react once the ego passes s",
          f"{path.conflict_s_m - coop.ego_trigger_distance_m:.2f} m",
          "conflict_s − ego_trigger_distance"),

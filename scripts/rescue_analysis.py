@@ -80,7 +80,7 @@ def run_seed(job: Job, seed: int) -> dict[str, list[EpisodeResult]]:
                       job.allow_other_scenario)
     initial = sample_initial_configurations(sim, job.configs, seed)
     return {
-        "pi_star": run_policy(sim, p["pi_star"], initial),
+        "pi_star": run_policy(sim, p["pi_star"], initial, seed),
         "hcontrol_rbinit": run_hcontrol(sim, [p["pi_star"], p["pi1_rbinit"]], initial, seed,
                                         planner=ContingencyPlanner(sim)),
         "hcontrol_rbinit_go": run_hcontrol(sim, [p["pi_star"], p["pi1_rbinit"], go_policy(sim)],

@@ -1,8 +1,9 @@
 #!/usr/bin/env python3
 """Sweep scenario values over a grid and evaluate the shipped policies on every combination.
 
-The policies are trained on aggressive targets only, so the cooperative model, the belief and
-the planner do not change the trained weights: a sweep over those fields needs no retraining.
+The policies are trained on aggressive targets only and exact perception, so the cooperative
+model, the perception (noise, sensing range), the belief and the planner do not change the
+trained weights: a sweep over those fields needs no retraining.
 Each grid point is one ``contingency-eval`` run (the chosen controllers, ``--seeds`` x
 ``--configs`` episodes), written as one CSV row as soon as it finishes, so an interrupted sweep
 keeps what it measured. Use evaluation seeds other than Table 1's (0-3) to choose a value, and
@@ -31,7 +32,7 @@ from tqdm import tqdm
 
 from contingency_ros.checkpoint import CheckpointError
 from contingency_ros.cli.demo import DEFAULT_MODELS
-from contingency_ros.evaluation import CONTROLLERS, EvalSpec, default_jobs, evaluate
+from contingency_ros.evaluation import KNOWN_CONTROLLERS, EvalSpec, default_jobs, evaluate
 from contingency_ros.scenario import ScenarioError, load_scenario
 
 
@@ -57,7 +58,7 @@ def main(argv: list[str] | None = None) -> int:
                     help="evaluation seeds (default 10 11 12 13, the validation seeds)")
     ap.add_argument("--configs", type=int, default=200, help="configurations per seed")
     ap.add_argument("--controllers", nargs="+", default=["pi_star", "hcontrol_rbinit"],
-                    choices=CONTROLLERS, help="controllers to evaluate")
+                    choices=KNOWN_CONTROLLERS, help="controllers to evaluate")
     ap.add_argument("--models", type=Path, default=DEFAULT_MODELS, help="checkpoint directory")
     ap.add_argument("--jobs", type=int, default=default_jobs(), help="worker processes")
     ap.add_argument("--out", type=Path, required=True, help="CSV file to write")

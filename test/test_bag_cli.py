@@ -5,6 +5,7 @@ truncated at any point, a damaged chunk) giving one line and a non-zero exit, ne
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -13,12 +14,14 @@ import pytest
 from geometry_msgs.msg import AccelStamped
 from mcap.reader import make_reader
 from mcap_ros2.reader import read_ros2_messages
-from rclpy.serialization import serialize_message
+from rclpy.serialization import deserialize_message, serialize_message
 from rosbags.highlevel import AnyReader
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
+from contingency_msgs.msg import GroundTruth, PerceivedScene, PerceivedTarget, TargetTruth
+from contingency_ros.bag.episode import load_episodes
 from contingency_ros.bag.reader import Scanner, inspect, iter_messages
 from contingency_ros.bag.recover import recover
 from contingency_ros.bag.writer import BagWriter
@@ -43,37 +46,84 @@ def assert_one_line_error(proc: subprocess.CompletedProcess[str], *words: str) -
         assert w in lines[0], lines[0]
 
 
+MU = [1, 0, 1]                      # the true behaviours of targets 0, 1, 2
+
+
 def episode_messages(k: int = 0, seed: int = 5, steps: int = 6, outcome: str = "collision",
                      ) -> list[tuple[str, str, bytes]]:
-    """A small episode as the stack would publish it: (topic, type, CDR bytes)."""
-    out = [("/sim/episode", "std_msgs/msg/String", serialize_message(String(data=json.dumps(
-        {"event": "start", "episode": k, "seed": seed, "mu": [1, 0, 1], "sim_time_s": 1.0}))))]
+    """A small episode as the stack would publish it: (topic, type, CDR bytes). Target 2 is
+    out of sensing range at d0 and d1 (not in the scene, not tracked by the planner); the
+    file starts with the latched ground truth of the episode before, as a recorder that
+    joined late can leave it."""
+    out = [("/sim/ground_truth", "contingency_msgs/msg/GroundTruth",
+            serialize_message(ground_truth(k - 1, 11, [0, 0, 0, 0], seed)))] if k else []
+    out.append(("/sim/episode", "std_msgs/msg/String", serialize_message(String(data=json.dumps(
+        {"event": "start", "episode": k, "seed": seed, "sim_time_s": 1.0})))))
     for d in range(steps):
         t = 1.0 + 0.5 * d
         out.append(("/clock", "rosgraph_msgs/msg/Clock", serialize_message(
             Clock(clock=_time(t)))))
-        js = JointState()
-        js.header.stamp, js.header.frame_id = _time(t), f"e{k}/d{d}"
-        js.name = ["ego", "target_0", "target_1", "target_2"]
-        js.position = [2.0 * d, 30.0 - 4 * d, 50.0 - 4 * d, 70.0 - 4 * d]
-        js.velocity = [1.0 * d, 8.0, 8.0 - d, 9.0]
-        js.effort = [0.0, 8.0, 8.0, 9.0]
-        out.append(("/sim/scene", "sensor_msgs/msg/JointState", serialize_message(js)))
+        ids = [0, 1] if d < 2 else [0, 1, 2]
+        sc = PerceivedScene(episode=k, decision=d, ego_progress_m=2.0 * d,
+                            ego_speed_mps=1.0 * d, ego_applied_accel_mps2=1.0 if d else 0.0)
+        sc.header.stamp, sc.header.frame_id = _time(t), "map"
+        sc.targets = [PerceivedTarget(id=i, distance_m=30.0 + 20 * i - 4 * d,
+                                      speed_mps=[8.0, 8.0 - d, 9.0][i]) for i in ids]
+        out.append(("/sim/scene", "contingency_msgs/msg/PerceivedScene", serialize_message(sc)))
+        out.append(("/sim/ground_truth", "contingency_msgs/msg/GroundTruth",
+                    serialize_message(ground_truth(k, d, MU, seed, ids))))
+        belief = [0.5, 0.5 - 0.1 * d, 0.5][:len(ids)]
         out.append(("/planner/decision", "std_msgs/msg/String", serialize_message(String(
-            data=json.dumps({"label": f"e{k}/d{d}", "episode": k, "decision": d, "seed": seed,
-                             "stamp_s": t, "chosen": "pi_star" if d < 4 else "pi1",
+            data=json.dumps({"label": f"e{k}/d{d}", "episode": k, "decision": d,
+                             "planner_seed": 0, "stamp_s": t,
+                             "chosen": "pi_star" if d < 4 else "pi1",
                              "source": "policy_node", "accel_mps2": 1.0,
-                             "belief": [0.5, 0.5 - 0.1 * d, 0.5], "compute_time_ms": 2.0,
+                             "belief": belief, "target_ids": ids, "compute_time_ms": 2.0,
                              "policies": [{"name": "pi_star", "collision_rate": 0.1 * d},
                                           {"name": "pi1", "collision_rate": 0.05}]})))))
         cmd = AccelStamped()
-        cmd.header = js.header
+        cmd.header.stamp, cmd.header.frame_id = _time(t), f"e{k}/d{d}"
         cmd.accel.linear.x = 1.0
         out.append(("/planner/command", "geometry_msgs/msg/AccelStamped",
                     serialize_message(cmd)))
     out.append(("/sim/episode", "std_msgs/msg/String", serialize_message(String(data=json.dumps(
         {"event": "end", "episode": k, "seed": seed, "outcome": outcome, "steps": steps,
          "score": -5.5, "sim_time_s": 1.0 + 0.5 * steps})))))
+    return out
+
+
+def ground_truth(k: int, d: int, mu: list[int], seed: int,
+                 perceived: list[int] | None = None) -> GroundTruth:
+    gt = GroundTruth(episode=k, decision=d, seed=seed, ego_progress_m=2.0 * d,
+                     ego_speed_mps=1.0 * d)
+    gt.header.stamp, gt.header.frame_id = _time(1.0 + 0.5 * d), "map"
+    gt.targets = [TargetTruth(id=i, behaviour=b, desired_speed_mps=10.0 + i,
+                              distance_m=30.0 + 20 * i - 4 * d, speed_mps=8.0,
+                              perceived=perceived is not None and i in perceived)
+                  for i, b in enumerate(mu)]
+    return gt
+
+
+def old_episode_messages(k: int = 0, seed: int = 5, steps: int = 4,
+                         ) -> list[tuple[str, str, bytes]]:
+    """An episode as bags before contingency_msgs hold it: JointState scenes labelled in
+    frame_id, mu in the start event, a belief without target ids."""
+    out = [("/sim/episode", "std_msgs/msg/String", serialize_message(String(data=json.dumps(
+        {"event": "start", "episode": k, "seed": seed, "mu": [0, 1], "sim_time_s": 1.0}))))]
+    for d in range(steps):
+        js = JointState()
+        js.header.stamp, js.header.frame_id = _time(1.0 + 0.5 * d), f"e{k}/d{d}"
+        js.name = ["ego", "target_0", "target_1"]
+        js.position, js.velocity = [2.0 * d, 30.0 - 4 * d, 50.0 - 4 * d], [1.0 * d, 8.0, 7.0]
+        out.append(("/sim/scene", "sensor_msgs/msg/JointState", serialize_message(js)))
+        out.append(("/planner/decision", "std_msgs/msg/String", serialize_message(String(
+            data=json.dumps({"label": f"e{k}/d{d}", "seed": seed, "stamp_s": 1.0 + 0.5 * d,
+                             "chosen": "pi_star", "source": "policy_node",
+                             "belief": [0.5, 0.25],
+                             "policies": [{"name": "pi_star", "collision_rate": 0.0}]})))))
+    out.append(("/sim/episode", "std_msgs/msg/String", serialize_message(String(data=json.dumps(
+        {"event": "end", "episode": k, "seed": seed, "outcome": "success", "steps": steps,
+         "score": -1.0, "sim_time_s": 1.0 + 0.5 * steps})))))
     return out
 
 
@@ -120,11 +170,12 @@ def chunked(tmp_path: Path) -> tuple[Path, list[tuple[str, str, bytes]], list[in
 def test_info(episode_bag: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert cli.main(["info", str(episode_bag)]) == 0
     out = capsys.readouterr().out
-    assert "Messages:          26" in out
+    assert "Messages:          32" in out
     assert "Storage id:        mcap" in out
-    assert "Topic: /sim/scene" in out and "Type: sensor_msgs/msg/JointState" in out
+    assert "Topic: /sim/scene" in out and "Type: contingency_msgs/msg/PerceivedScene" in out
+    assert "Topic: /sim/ground_truth" in out and "Type: contingency_msgs/msg/GroundTruth" in out
     assert "Count: 6 |" in out
-    assert "Duration:          0.000025000s" in out
+    assert "Duration:          0.000031000s" in out
 
 
 def test_info_folder_totals(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -132,15 +183,15 @@ def test_info_folder_totals(tmp_path: Path, capsys: pytest.CaptureFixture[str]) 
     write_bag(tmp_path / "b.mcap", episode_messages(1))
     assert cli.main(["info", str(tmp_path)]) == 0
     out = capsys.readouterr().out
-    assert out.count("Files:") == 2 and "Total messages:    52" in out
+    assert out.count("Files:") == 2 and "Total messages:    65" in out
 
 
 def test_echo(episode_bag: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert cli.main(["echo", str(episode_bag), "--topic", "/sim/scene"]) == 0
     out = capsys.readouterr().out
     assert out.count("\n---\n") == 6
-    assert "  frame_id: e0/d3" in out
-    assert "name:\n- ego\n- target_0" in out
+    assert "  frame_id: map\nepisode: 0\ndecision: 3\n" in out
+    assert "targets:\n- id: 0\n  distance_m: 30.0\n  speed_mps: 8.0\n" in out
     assert cli.main(["echo", str(episode_bag), "-t", "/planner/command", "-n", "2"]) == 0
     out = capsys.readouterr().out
     assert out.count("---") == 2 and "    x: 1.0" in out
@@ -151,14 +202,69 @@ def test_summary(episode_bag: Path, capsys: pytest.CaptureFixture[str], tmp_path
     assert cli.main(["summary", str(episode_bag), "--json", str(out_json)]) == 0
     out = capsys.readouterr().out
     assert "episode 0  seed 5  collision after 6 decisions, score -5.50" in out
-    assert "true mu  AcA" in out
+    assert "true mu  AcA" in out                        # from /sim/ground_truth
+    assert "desired  10.0 11.0 12.0 m/s" in out
     assert "chosen   pi_star d0-d3 -> pi1 d4-d5  (1 switch;" in out
     assert out.count("pi_star   ") + out.count("pi1       ") >= 6
+    assert ".50 .40  ? " in out            # the belief at d1: target 2 not tracked yet
     assert ".50 .30 .50" in out            # the belief at d2
     [ep] = json.loads(out_json.read_text())
     assert ep["mu"] == [1, 0, 1] and ep["outcome"] == "collision" and ep["steps"] == 6
+    assert ep["target_ids"] == [0, 1, 2] and ep["desired_speed_mps"] == [10.0, 11.0, 12.0]
     assert ep["chosen"] == ["pi_star"] * 4 + ["pi1"] * 2
+    assert ep["belief"][0] == [0.5, 0.5, None]
     assert ep["belief"][5] == pytest.approx([0.5, 0.0, 0.5])
+
+
+def test_scenes_and_belief_by_target_id(tmp_path: Path) -> None:
+    """Per-target values are indexed by track id, NaN where a target is not perceived or not
+    tracked; the belief follows the decision's ``target_ids``, not its list position."""
+    msgs = episode_messages()
+    i = next(j for j, (t, _, _) in enumerate(msgs) if t == "/planner/decision")
+    d0 = json.loads(deserialize_message(msgs[i][2], String).data)
+    d0["target_ids"], d0["belief"] = [2, 0], [0.9, 0.1]
+    msgs[i] = (msgs[i][0], msgs[i][1], serialize_message(String(data=json.dumps(d0))))
+    write_bag(tmp_path / "ids.mcap", msgs)
+    [tr] = load_episodes([tmp_path / "ids.mcap"])
+    assert tr.target_ids == (0, 1, 2)
+    first, third = tr.scenes[0], tr.scenes[2]
+    assert first.target_d_m[:2] == (30.0, 50.0) and math.isnan(first.target_d_m[2])
+    assert math.isnan(first.target_v_mps[2]) and third.target_v_mps == (8.0, 6.0, 9.0)
+    assert tr.decisions[0].belief[::2] == (0.1, 0.9) and math.isnan(tr.decisions[0].belief[1])
+    assert tr.truth is not None and tr.truth.decision == 0 and tr.mu == [1, 0, 1]
+
+
+def test_ground_truth_of_another_episode_is_not_this_ones(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Episode 1's file starts with episode 0's latched ground truth (other mu): the summary
+    takes the truth whose ``episode`` is 1, and makes no episode 0 of the stray message; with
+    episode 0's own file given too, episode 0's truth is its first one, not the stray last."""
+    write_bag(tmp_path / "e1.mcap", episode_messages(1))
+    [tr] = load_episodes([tmp_path / "e1.mcap"])
+    assert tr.episode == 1 and tr.mu == [1, 0, 1] and tr.truth is not None
+    assert tr.truth.decision == 0 and len(tr.truth.behaviour) == 3
+    assert cli.main(["summary", str(tmp_path / "e1.mcap"), "--brief"]) == 0
+    out = capsys.readouterr().out
+    assert out.count("episode ") == 1 and "true mu  AcA" in out
+    write_bag(tmp_path / "e0.mcap", episode_messages(0))
+    eps = load_episodes([tmp_path / "e1.mcap", tmp_path / "e0.mcap"])
+    assert [e.episode for e in eps] == [0, 1]
+    assert [e.mu for e in eps] == [[1, 0, 1], [1, 0, 1]]
+    assert eps[0].files == [tmp_path / "e0.mcap"]
+
+
+def test_old_bags_still_summarise(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Bags from before contingency_msgs: JointState scenes, mu in the start event."""
+    write_bag(tmp_path / "old.mcap", old_episode_messages())
+    [tr] = load_episodes([tmp_path / "old.mcap"])
+    assert tr.mu == [0, 1] and tr.truth is None and tr.target_ids == (0, 1)
+    assert [s.ego_v_mps for s in tr.scenes] == [0.0, 1.0, 2.0, 3.0]
+    assert tr.scenes[1].target_d_m == (26.0, 46.0)
+    assert tr.decisions[3].belief == (0.5, 0.25)
+    assert cli.main(["summary", str(tmp_path / "old.mcap")]) == 0
+    out = capsys.readouterr().out
+    assert "true mu  cA" in out and "success after 4 decisions" in out
+    assert cli.main(["plot", str(tmp_path / "old.mcap"), "-o", str(tmp_path / "o.png")]) == 0
 
 
 def test_plot(episode_bag: Path, tmp_path: Path) -> None:
@@ -209,9 +315,10 @@ def test_truncated_everywhere(chunked: tuple[Path, list[tuple[str, str, bytes]],
         info = inspect(p)
         assert not info.complete and info.problem
         whole = sum(1 for e in ends if e <= cut)
-        assert info.message_count == PER_CHUNK * whole, (cut, info.problem)
+        kept = min(PER_CHUNK * whole, len(msgs))      # the last chunk may hold fewer
+        assert info.message_count == kept, (cut, info.problem)
         assert [m.data for m in iter_messages(p, allow_truncated=True)] == [
-            d for _, _, d in msgs[:PER_CHUNK * whole]]
+            d for _, _, d in msgs[:kept]]
     proc = run_cli("info", tmp_path / f"cut{9 + 97 * 20}.mcap")
     assert_one_line_error(proc, "did not finish", "recover")
 
@@ -275,7 +382,7 @@ def test_damaged_chunk(chunked: tuple[Path, list[tuple[str, str, bytes]], list[i
 
 def test_recover_complete_file_keeps_everything(episode_bag: Path, tmp_path: Path) -> None:
     report = recover(episode_bag, tmp_path / "copy.mcap")
-    assert report.source_was_complete and report.messages == 26
+    assert report.source_was_complete and report.messages == 32
     a = [(m.topic, m.log_time_ns, m.data) for m in iter_messages(episode_bag)]
     b = [(m.topic, m.log_time_ns, m.data) for m in iter_messages(tmp_path / "copy.mcap")]
     assert a == b

@@ -32,6 +32,7 @@ from std_msgs.msg import (
 )
 from visualization_msgs.msg import Marker, MarkerArray
 
+from contingency_msgs.msg import GroundTruth, PerceivedScene, PerceivedTarget, TargetTruth
 from contingency_ros.bag import labels
 from contingency_ros.bag.metadata import parse_metadata_yaml
 from contingency_ros.bag.msgdefs import SEPARATOR, MessageDefinitions, split_schema
@@ -49,6 +50,10 @@ EXPECTED_DEPENDENCIES = {
         "geometry_msgs/Accel", "geometry_msgs/Vector3", "std_msgs/Header",
         "builtin_interfaces/Time"],
     "sensor_msgs/msg/JointState": ["std_msgs/Header", "builtin_interfaces/Time"],
+    "contingency_msgs/msg/PerceivedScene": [
+        "contingency_msgs/PerceivedTarget", "std_msgs/Header", "builtin_interfaces/Time"],
+    "contingency_msgs/msg/GroundTruth": [
+        "contingency_msgs/TargetTruth", "std_msgs/Header", "builtin_interfaces/Time"],
     "visualization_msgs/msg/MarkerArray": [
         "visualization_msgs/Marker", "builtin_interfaces/Duration", "geometry_msgs/Point",
         "geometry_msgs/Pose", "geometry_msgs/Quaternion", "geometry_msgs/Vector3",
@@ -119,21 +124,40 @@ def sample_messages(rng: np.random.Generator) -> list[tuple[str, str, Any]]:
     for i in range(40):
         t = Time(sec=int(rng.integers(0, 2**31 - 1)), nanosec=int(rng.integers(0, 10**9)))
         out.append(("/clock", "rosgraph_msgs/msg/Clock", Clock(clock=t)))
+        label = f"e{i // 10}/d{i % 10}"
+        ego = rng.normal(size=3).tolist()
+        sc = PerceivedScene(episode=i // 10, decision=i % 10, ego_progress_m=ego[0],
+                            ego_speed_mps=ego[1], ego_applied_accel_mps2=ego[2])
+        sc.header.stamp, sc.header.frame_id = t, "map"
+        ids = sorted(rng.choice(8, size=i % 5, replace=False).tolist())
+        sc.targets = [PerceivedTarget(id=k, distance_m=float(rng.normal()),
+                                      speed_mps=float(rng.normal()),
+                                      distance_variance_m2=float(rng.random()),
+                                      speed_variance_m2ps2=float(rng.random())) for k in ids]
+        out.append(("/sim/scene", "contingency_msgs/msg/PerceivedScene", sc))
+        gt = GroundTruth(episode=i // 10, decision=i % 10, seed=int(rng.integers(0, 2**32)),
+                         ego_progress_m=ego[0], ego_speed_mps=ego[1])
+        gt.header = sc.header
+        gt.targets = [TargetTruth(id=k, behaviour=int(rng.integers(0, 2)),
+                                  desired_speed_mps=float(rng.normal()),
+                                  distance_m=float(rng.normal()), speed_mps=float(rng.normal()),
+                                  perceived=k in ids) for k in range(8)]
+        out.append(("/sim/ground_truth", "contingency_msgs/msg/GroundTruth", gt))
         js = JointState()
-        js.header.stamp, js.header.frame_id = t, f"e{i // 10}/d{i % 10}"
+        js.header.stamp, js.header.frame_id = t, label
         js.name = ["ego"] + [f"target_{k}" for k in range(8)]
         js.position, js.velocity, js.effort = (rng.normal(size=9).tolist() for _ in range(3))
-        out.append(("/sim/scene", "sensor_msgs/msg/JointState", js))
+        out.append(("/joint_states", "sensor_msgs/msg/JointState", js))
         obs = Float32MultiArray()
-        obs.layout.dim = [MultiArrayDimension(label=js.header.frame_id, size=17, stride=17)]
+        obs.layout.dim = [MultiArrayDimension(label=label, size=17, stride=17)]
         obs.data = array.array("f", rng.normal(size=17).astype(np.float32).tobytes())
         out.append(("/sim/observation", "std_msgs/msg/Float32MultiArray", obs))
         cmd = AccelStamped()
-        cmd.header = js.header
+        cmd.header.stamp, cmd.header.frame_id = t, label
         cmd.accel.linear.x = float(rng.choice([-4.0, -2.0, -1.0, 0.0, 1.0, 2.0]))
         out.append(("/planner/command", "geometry_msgs/msg/AccelStamped", cmd))
         out.append(("/planner/decision", "std_msgs/msg/String",
-                    String(data=f'{{"label":"{js.header.frame_id}","x":"ünï {i}"}}')))
+                    String(data=f'{{"label":"{label}","x":"ünï {i}"}}')))
         od = Odometry()
         od.header.frame_id, od.child_frame_id = "map", "ego"
         od.pose.pose.position.x, od.twist.twist.linear.x = rng.normal(size=2).tolist()
@@ -243,7 +267,8 @@ def test_file_layout_is_rosbag2s(tmp_path: Path) -> None:
     assert bag.file_name == "layout.mcap"
     assert bag.duration_ns == 1000 * (len(messages) - 1)
     counts = {t.name: t.message_count for t in bag.topics}
-    assert counts["/sim/scene"] == 40 and counts["/sim/markers"] == 5
+    assert counts["/sim/scene"] == 40 and counts["/sim/ground_truth"] == 40
+    assert counts["/sim/markers"] == 5
     raw = yaml.safe_load(meta.metadata["serialized_metadata"])
     assert raw["storage_identifier"] == "mcap"
     assert raw["topics_with_message_count"][0]["topic_metadata"]["offered_qos_profiles"][0][
@@ -278,12 +303,22 @@ def test_labels_read_off_cdr_bytes() -> None:
     obs.data = [1.0]
     assert labels.multiarray_label(serialize_message(obs)) == (3, 0)
     assert labels.multiarray_label(serialize_message(Float32MultiArray())) is None
+    sc = PerceivedScene(episode=12, decision=345)
+    sc.header.frame_id = "map"
+    assert labels.header_episode_label(serialize_message(sc)) == (12, 345)
+    assert labels.header_label(serialize_message(sc)) is None
+    gt = GroundTruth(episode=3, decision=1, seed=9)
+    gt.header.frame_id = "map"
+    assert labels.header_episode_label(serialize_message(gt)) == (3, 1)
     dec = String(data='{"label":"e7/d9","episode":7}')
     assert labels.json_label(serialize_message(dec)) == (7, 9)
     ev = String(data='{"event":"end","episode":4,"seed":1}')
     assert labels.json_label(serialize_message(ev)) == (4, None)
     assert labels.json_label(serialize_message(String(data="hello"))) is None
-    for type_name, reader in (("sensor_msgs/msg/JointState", labels.header_label),
+    for type_name, reader in (("contingency_msgs/msg/PerceivedScene",
+                               labels.header_episode_label),
+                              ("contingency_msgs/msg/GroundTruth", labels.header_episode_label),
+                              ("sensor_msgs/msg/JointState", labels.header_label),
                               ("geometry_msgs/msg/AccelStamped", labels.header_label),
                               ("std_msgs/msg/Float32MultiArray", labels.multiarray_label),
                               ("std_msgs/msg/String", labels.json_label),
@@ -298,6 +333,7 @@ def test_episode_topic_names_match_the_runtime() -> None:
 
     assert episode.EPISODE_TOPIC == topics.EPISODE
     assert episode.SCENE_TOPIC == topics.SCENE
+    assert episode.GROUND_TRUTH_TOPIC == topics.GROUND_TRUTH
     assert episode.DECISION_TOPIC == topics.DECISION
     assert episode.COMMAND_TOPIC == topics.COMMAND
 

@@ -1,6 +1,7 @@
 """recorder_node as a real process over DDS: a publisher process plays the stack's topics, the
-recorder splits them into one file per episode; SIGKILL mid-episode, then ``recover`` gets back
-every message of the complete chunks; a topic list and a single file.
+recorder splits them into one file per episode (the latched, labelled ground truth of each
+episode in its own file only); SIGKILL mid-episode, then ``recover`` gets back every message of
+the complete chunks; a topic list and a single file.
 
 Each test has its own ROS_DOMAIN_ID, localhost discovery and a temporary ROS_LOG_DIR; processes
 start in their own session and are stopped with SIGINT, then SIGKILL after a deadline. Waits are
@@ -24,6 +25,7 @@ import pytest
 from mcap_ros2.reader import read_ros2_messages
 from rosbags.highlevel import AnyReader
 
+from contingency_ros.bag.episode import load_episodes
 from contingency_ros.bag.errors import BagError
 from contingency_ros.bag.reader import Scanner, inspect, iter_messages
 from contingency_ros.bag.recover import recover
@@ -39,8 +41,8 @@ PUBLISHER = textwrap.dedent(r"""
     from rclpy.qos import QoSProfile, DurabilityPolicy
     from rclpy.serialization import serialize_message
     from rosgraph_msgs.msg import Clock
-    from sensor_msgs.msg import JointState
     from std_msgs.msg import Float32MultiArray, MultiArrayDimension, String
+    from contingency_msgs.msg import GroundTruth, PerceivedScene, PerceivedTarget, TargetTruth
 
     mode, log_path = sys.argv[1], sys.argv[2]
     rclpy.init()
@@ -50,7 +52,9 @@ PUBLISHER = textwrap.dedent(r"""
         "/sim/episode": node.create_publisher(String, "/sim/episode", QoSProfile(
             depth=50, durability=DurabilityPolicy.TRANSIENT_LOCAL)),
         "/clock": node.create_publisher(Clock, "/clock", 10),
-        "/sim/scene": node.create_publisher(JointState, "/sim/scene", 100),
+        "/sim/scene": node.create_publisher(PerceivedScene, "/sim/scene", 100),
+        "/sim/ground_truth": node.create_publisher(GroundTruth, "/sim/ground_truth", QoSProfile(
+            depth=10, durability=DurabilityPolicy.TRANSIENT_LOCAL)),     # as the sim's
         "/sim/observation": node.create_publisher(Float32MultiArray, "/sim/observation", 100),
         "/planner/decision": node.create_publisher(String, "/planner/decision", 100),
         "/policy/pi_star/description": node.create_publisher(
@@ -64,12 +68,19 @@ PUBLISHER = textwrap.dedent(r"""
         log.write(json.dumps({"topic": topic, "data": serialize_message(msg).hex()}) + "\n")
 
     def scene(k, d):
-        m = JointState()
-        m.header.frame_id = f"e{k}/d{d}"
+        m = PerceivedScene(episode=k, decision=d, ego_progress_m=d * 1.0, ego_speed_mps=d * 0.5)
+        m.header.frame_id = "map"
         m.header.stamp.sec, m.header.stamp.nanosec = 1 + d // 2, (d % 2) * 500_000_000
-        m.name = ["ego", "target_0", "target_1"]
-        m.position = [d * 1.0, 40.0 - d, 60.0 - d]
-        m.velocity, m.effort = [d * 0.5, 8.0, 9.0], [0.0, 8.0, 9.0]
+        m.targets = [PerceivedTarget(id=0, distance_m=40.0 - d, speed_mps=8.0),
+                     PerceivedTarget(id=1, distance_m=60.0 - d, speed_mps=9.0)]
+        return m
+
+    def truth(k, d):
+        m = GroundTruth(episode=k, decision=d, seed=11, ego_progress_m=d * 1.0)
+        m.header.frame_id = "map"
+        m.targets = [TargetTruth(id=i, behaviour=(k + i) % 2, desired_speed_mps=10.0 + k,
+                                 distance_m=40.0 - d, speed_mps=8.0, perceived=True)
+                     for i in range(2)]
         return m
 
     def observation(k, d):
@@ -87,11 +98,13 @@ PUBLISHER = textwrap.dedent(r"""
         return String(data=json.dumps({"event": kind, "episode": k, "seed": 11, **kw}))
 
     publish("/policy/pi_star/description", String(data='{"name": "pi_star", "role": "optimal"}'))
-    if mode == "late":          # history in /sim/episode's latched queue before anyone listens
+    if mode == "late":          # history in the latched queues before anyone listens
         for k in (0, 1):
-            publish("/sim/episode", event("start", k, mu=[1, 1]))
+            publish("/sim/episode", event("start", k))
+            publish("/sim/ground_truth", truth(k, 0))
             publish("/sim/episode", event("end", k, outcome="success", steps=0, score=0.0))
-        publish("/sim/episode", event("start", 2, mu=[1, 1]))
+        publish("/sim/episode", event("start", 2))
+        publish("/sim/ground_truth", truth(2, 0))
     wanted = [t for t in pubs if t != "/unrecorded"] if mode != "list" else ["/sim/scene", "/clock"]
     deadline = time.monotonic() + 30.0
     while any(pubs[t].get_subscription_count() < 1 for t in wanted):
@@ -102,8 +115,13 @@ PUBLISHER = textwrap.dedent(r"""
     # A match seen by the publisher is not yet one seen by the recorder, and a volatile
     # reader misses what was sent before it matched: a warm-up message per topic, acknowledged,
     # proves the recorder's side matched. (Latched topics reach late joiners anyway.)
-    warmup = {"/clock": Clock(), "/sim/scene": JointState(),
+    # The warm-up scene and ground truth are of no episode that starts (episode 2**32 - 1):
+    # they wait for its start, then go where pending messages go.
+    warmup = {"/clock": Clock(), "/sim/scene": PerceivedScene(episode=2**32 - 1),
               "/sim/observation": Float32MultiArray(), "/planner/decision": String(data="warmup")}
+    if mode != "late":      # (in "late", the ground truth's history is what is tested)
+        warmup["/sim/ground_truth"] = GroundTruth(episode=2**32 - 1)
+        warmup["/sim/ground_truth"].header.frame_id = "warmup"
     warmup["/clock"].clock.sec = 999999
     warmup["/sim/scene"].header.frame_id = "warmup"
     warmup["/sim/observation"].layout.dim = [MultiArrayDimension(label="warmup", size=0, stride=0)]
@@ -124,13 +142,15 @@ PUBLISHER = textwrap.dedent(r"""
         for k in range(3):
             if k > 0:
                 publish("/sim/scene", scene(k, 0))       # before its start event
-            publish("/sim/episode", event("start", k, mu=[k % 2, 1]))
+                publish("/sim/ground_truth", truth(k, 0))
+            publish("/sim/episode", event("start", k))
             if late is not None:
                 publish("/planner/decision", late)      # the previous episode's last one
             for d in range(5):
                 publish("/clock", Clock())
                 if not (k > 0 and d == 0):
                     publish("/sim/scene", scene(k, d))
+                    publish("/sim/ground_truth", truth(k, d))
                 if not (k == 1 and d == 2):     # a decision missing: one label gap
                     publish("/sim/observation", observation(k, d))
                 if d < 4:
@@ -139,7 +159,7 @@ PUBLISHER = textwrap.dedent(r"""
             late = decision(k, 4)                       # after its episode's end event
         publish("/planner/decision", late)
     elif mode == "stream":
-        publish("/sim/episode", event("start", 0, mu=[1, 1]))
+        publish("/sim/episode", event("start", 0))
         for d in range(int(sys.argv[3])):
             if d % 50 == 0 and os.path.exists(log_path + ".stop"):
                 break
@@ -150,6 +170,8 @@ PUBLISHER = textwrap.dedent(r"""
     elif mode == "late":
         for d in range(10):
             publish("/sim/scene", scene(2, d))
+            if d:
+                publish("/sim/ground_truth", truth(2, d))
         publish("/sim/episode", event("end", 2, outcome="success", steps=10, score=-1.0))
     elif mode == "list":
         for d in range(50):
@@ -253,7 +275,8 @@ def published(log: Path) -> list[tuple[str, str, str]]:
 
 
 TYPES = {"/sim/episode": "std_msgs/msg/String", "/clock": "rosgraph_msgs/msg/Clock",
-         "/sim/scene": "sensor_msgs/msg/JointState",
+         "/sim/scene": "contingency_msgs/msg/PerceivedScene",
+         "/sim/ground_truth": "contingency_msgs/msg/GroundTruth",
          "/sim/observation": "std_msgs/msg/Float32MultiArray",
          "/planner/decision": "std_msgs/msg/String",
          "/policy/pi_star/description": "std_msgs/msg/String"}
@@ -284,7 +307,9 @@ def recorded(path: Path) -> list[Any]:
 def label_of(topic: str, data: bytes) -> str:
     from contingency_ros.bag import labels
 
-    reader = {"/sim/scene": labels.header_label, "/sim/observation": labels.multiarray_label,
+    reader = {"/sim/scene": labels.header_episode_label,
+              "/sim/ground_truth": labels.header_episode_label,
+              "/sim/observation": labels.multiarray_label,
               "/planner/decision": labels.json_label, "/sim/episode": labels.json_label}
     lab = reader[topic](data) if topic in reader else None
     if lab is None:
@@ -333,7 +358,10 @@ def test_one_file_per_episode(make_procs: Callable[[int], Procs], tmp_path: Path
         assert by_topic["/sim/episode"] == [(lab, m) for t, lab, m in pub
                                             if t == "/sim/episode" and lab == f"e{k}"]
         assert len(by_topic["/sim/episode"]) == 2
-        for topic in ("/sim/scene", "/sim/observation", "/planner/decision"):
+        # The latched ground truth too: episode k's, each once, none of the episode before
+        # (the recorder does not repeat a labelled latched message at a file's start).
+        for topic in ("/sim/scene", "/sim/ground_truth", "/sim/observation",
+                      "/planner/decision"):
             want = sorted((lab, m) for t, lab, m in pub
                           if t == topic and lab.startswith(f"e{k}/"))
             assert sorted(by_topic[topic]) == want, (k, topic)
@@ -349,16 +377,22 @@ def test_one_file_per_episode(make_procs: Callable[[int], Procs], tmp_path: Path
                                  if c.topic == "/sim/scene"]
         decoded = [m.ros_msg for m in read_ros2_messages(str(f))
                    if m.channel.topic == "/sim/scene"]
+        theirs = [x for x in theirs if x.header.frame_id != "warmup"]      # (in some file)
+        decoded = [x for x in decoded if x.header.frame_id != "warmup"]
         ours = [deserialize(m.data, "/sim/scene") for m in msgs if m.topic == "/sim/scene"]
         for a, b, c in zip(theirs, decoded, ours, strict=True):
             for x in (a, b):
-                assert x.header.frame_id == c.header.frame_id
-                assert list(x.position) == list(c.position)
-                assert list(x.name) == list(c.name)
-        assert {m.header.frame_id for m in ours} == {f"e{k}/d{d}" for d in range(5)}
+                assert (x.episode, x.decision) == (c.episode, c.decision)
+                assert x.ego_progress_m == c.ego_progress_m
+                assert [(t.id, t.distance_m) for t in x.targets] == [
+                    (t.id, t.distance_m) for t in c.targets]
+        assert {(m.episode, m.decision) for m in ours} == {(k, d) for d in range(5)}
+        # The summary's true mu is this episode's.
+        [tr] = load_episodes([f])
+        assert tr.episode == k and tr.mu == [k % 2, (k + 1) % 2]
     # Every published message recorded exactly once (the latched one once per file).
-    for topic in ("/sim/scene", "/sim/observation", "/planner/decision", "/sim/episode",
-                  "/clock"):
+    for topic in ("/sim/scene", "/sim/ground_truth", "/sim/observation", "/planner/decision",
+                  "/sim/episode", "/clock"):
         assert sorted(seen[topic]) == sorted(m for t, _, m in pub if t == topic), topic
     assert "0 dropped, 1 label gaps" in procs.log("recorder")
 
@@ -465,9 +499,9 @@ def test_replay_into_the_recorder(make_procs: Callable[[int], Procs], tmp_path: 
     episode: a finished episode and one the SIGINT cuts short (``_incomplete``, still valid)."""
     from rclpy.serialization import serialize_message
     from rosgraph_msgs.msg import Clock
-    from sensor_msgs.msg import JointState
     from std_msgs.msg import String
 
+    from contingency_msgs.msg import PerceivedScene
     from contingency_ros.bag.writer import BagWriter
 
     procs = make_procs(174)
@@ -489,12 +523,12 @@ def test_replay_into_the_recorder(make_procs: Callable[[int], Procs], tmp_path: 
 
         for k in (0, 1):
             put("/sim/episode", String(data=json.dumps(
-                {"event": "start", "episode": k, "seed": 5, "mu": [1]})))
+                {"event": "start", "episode": k, "seed": 5})))
             for d in range(8):
                 put("/clock", Clock())
-                js = JointState()
-                js.header.frame_id, js.name, js.position = f"e{k}/d{d}", ["ego"], [float(d)]
-                put("/sim/scene", js)
+                sc = PerceivedScene(episode=k, decision=d, ego_progress_m=float(d))
+                sc.header.frame_id = "map"
+                put("/sim/scene", sc)
             if k == 0:
                 put("/sim/episode", String(data=json.dumps(
                     {"event": "end", "episode": 0, "seed": 5, "outcome": "success"})))
@@ -535,8 +569,10 @@ def test_replay_into_the_recorder(make_procs: Callable[[int], Procs], tmp_path: 
 
 def test_late_recorder_skips_the_latched_history(make_procs: Callable[[int], Procs],
                                                  tmp_path: Path) -> None:
-    """A recorder that joins after episodes 0 and 1 ended gets their events from the latched
-    history: they leave no file; the episode that is live when it joins gets one."""
+    """A recorder that joins after episodes 0 and 1 ended gets their events and ground truths
+    from the latched history: they leave no file; the episode that is live when it joins gets
+    one, with all of its ground truths, and its summary takes its own truth, not a stray one
+    of episode 0 or 1 that the history can put into its file."""
     procs = make_procs(175)
     log = tmp_path / "published.jsonl"
     procs.start("publisher", [sys.executable, "-c", PUBLISHER, "late", str(log)])
@@ -547,10 +583,103 @@ def test_late_recorder_skips_the_latched_history(make_procs: Callable[[int], Pro
     assert procs.stop("recorder") == 0, procs.log("recorder")
     (tmp_path / "published.jsonl.stop").touch()
     assert procs.finish("publisher") == 0, procs.log("publisher")
-    [f] = list(out.glob("*.mcap"))
+    files = sorted(out.glob("*.mcap"))
+    assert len(files) == 1, [p.name for p in files]
+    [f] = files
     assert f.name.endswith("_e0002_s11_success.mcap")
     pub = published(log)
     got = [(m.topic, canon(m.topic, m.data)) for m in recorded(f) if m.topic in TYPES]
     assert [m for t, m in got if t == "/sim/scene"] == [m for t, _, m in pub if t == "/sim/scene"]
     assert [m for t, m in got if t == "/sim/episode"] == [
         m for t, lab, m in pub if t == "/sim/episode" and lab == "e2"]
+    truths = [(label_of("/sim/ground_truth", m.data), canon(m.topic, m.data))
+              for m in recorded(f) if m.topic == "/sim/ground_truth"]
+    assert sorted(x for x in truths if x[0].startswith("e2/")) == sorted(
+        (lab, m) for t, lab, m in pub if t == "/sim/ground_truth" and lab.startswith("e2/"))
+    assert len(truths) <= 12            # at most the two of episodes 0 and 1 besides
+    [tr] = load_episodes([f])
+    assert tr.episode == 2 and tr.truth is not None and tr.truth.decision == 0
+    assert tr.mu == [0, 1] and tr.desired_speed_mps == (12.0, 12.0)
+
+
+def test_latched_ground_truth_in_process(tmp_path: Path,
+                                         monkeypatch: pytest.MonkeyPatch) -> None:
+    """The recorder's filing, driven in-process (no DDS timing): the latched ground truth's
+    history arriving before /sim/episode's history (episodes 0 and 1 ended, 2 live) waits for
+    each start, but a latched message is no sign of a live episode, so 0 and 1 leave no file;
+    at episode 2's start its pending d0 truth is written once (a labelled latched message is
+    not repeated at a file's start), and the file's summary has episode 2's truth."""
+    import rclpy
+    from rclpy.parameter import Parameter
+    from rclpy.serialization import serialize_message
+    from std_msgs.msg import String
+
+    from contingency_msgs.msg import GroundTruth, PerceivedScene, TargetTruth
+    from contingency_ros.bag.labels import label_reader
+    from contingency_ros.bag.msgdefs import MessageDefinitions
+    from contingency_ros.bag.qos import QosProfile
+    from recorder_node.node import RecorderNode, TopicState
+
+    defs = MessageDefinitions()
+
+    def topic(name: str, type_name: str, latched: bool) -> TopicState:
+        return TopicState(name, type_name, [QosProfile(
+            durability="transient_local" if latched else "volatile")],
+            defs.type_hash(type_name), label_reader(type_name, defs.schema_text(type_name)),
+            latched)
+
+    def truth(k: int, d: int) -> bytes:
+        m = GroundTruth(episode=k, decision=d, seed=11)
+        m.header.frame_id = "map"
+        m.targets = [TargetTruth(id=i, behaviour=(k + i) % 2, desired_speed_mps=10.0 + k)
+                     for i in range(3)]
+        return bytes(serialize_message(m))
+
+    def scene(k: int, d: int) -> bytes:
+        m = PerceivedScene(episode=k, decision=d, ego_progress_m=float(d))
+        m.header.frame_id = "map"
+        return bytes(serialize_message(m))
+
+    def event(kind: str, k: int) -> bytes:
+        return bytes(serialize_message(String(data=json.dumps(
+            {"event": kind, "episode": k, "seed": 11, "outcome": "success"}))))
+
+    out = tmp_path / "bags"
+    monkeypatch.setenv("ROS_LOG_DIR", str(tmp_path / "ros_logs"))
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=176)
+    try:
+        node = RecorderNode(context=ctx, parameter_overrides=[
+            Parameter("output_dir", value=str(out)),
+            Parameter("topics", value=["/not/published"])])
+        try:
+            ev = topic("/sim/episode", "std_msgs/msg/String", True)
+            gt = topic("/sim/ground_truth", "contingency_msgs/msg/GroundTruth", True)
+            sc = topic("/sim/scene", "contingency_msgs/msg/PerceivedScene", False)
+            node.topics.update({t.name: t for t in (ev, gt, sc)})
+            on_event, on_truth = node._episode_callback(ev), node._message_callback(gt)
+            on_scene = node._message_callback(sc)
+            node.episode_subscribed_at = time.monotonic()
+            for k in (0, 1, 2):
+                on_truth(truth(k, 0))                 # the ground truth's latched history
+            for k in (0, 1):
+                on_event(event("start", k))
+                on_event(event("end", k))
+            on_event(event("start", 2))
+            on_scene(scene(2, 0))
+            on_truth(truth(2, 1))
+            on_scene(scene(2, 1))
+            on_event(event("end", 2))
+        finally:
+            node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=ctx)
+    [f] = list(out.glob("*.mcap"))
+    assert f.name.endswith("_e0002_s11_success.mcap"), f.name
+    from contingency_ros.bag.labels import header_episode_label
+
+    assert [header_episode_label(m.data) for m in iter_messages(f, ["/sim/ground_truth"])] == [
+        (2, 0), (2, 1)]          # (bytes differ: serialize_message leaves padding unset)
+    [tr] = load_episodes([f])
+    assert tr.episode == 2 and tr.mu == [0, 1, 0] and tr.desired_speed_mps == (12.0,) * 3

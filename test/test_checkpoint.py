@@ -86,7 +86,7 @@ def test_metadata_fields(saved: Path, net: QNetwork, scenario: Scenario) -> None
     assert meta["network"] == {"type": "mlp_relu", "observation_size": o.size,
                                "n_actions": len(scenario.ego.accelerations_mps2),
                                "hidden_sizes": [32, 16]}
-    assert meta["scenario_sha256"] == scenario.digest()
+    assert meta["scenario_sha256"] == scenario.policy_digest()
     assert meta["training"] == TRAINING
     assert meta["seed"] == 7
     assert meta["environment_steps"] == 99
@@ -242,6 +242,19 @@ def test_refuses_other_scenario_unless_allowed(saved: Path, scenario: Scenario) 
     ckpt = load_checkpoint(saved, other, allow_other_scenario=True)
     assert ckpt.role == "contingency"
     load_policy(saved, other, allow_other_scenario=True)
+
+
+@pytest.mark.parametrize("change", [{"perception.speed_noise_std_mps": 0.5},
+                                    {"belief.update": "consistency"},
+                                    {"planner.samples": 50}])
+def test_loads_under_other_sensor_belief_or_planner_settings(saved: Path, scenario: Scenario,
+                                                             change: dict[str, object]) -> None:
+    """Training reads neither perception nor belief nor planner: their values do not make a
+    checkpoint another scenario's."""
+    other = scenario.replace(**change)
+    assert other.digest() != scenario.digest()
+    assert other.policy_digest() == scenario.policy_digest()
+    assert load_checkpoint(saved, other).role == "contingency"
 
 
 @pytest.mark.parametrize("change", [{"observation.targets_observed": 3},

@@ -121,7 +121,8 @@ def test_rclpy_round_trip(msg: Any) -> None:
     back = deserialize_message(data, type(msg))
     assert back == msg
     assert plain(back) == plain(msg)
-    assert serialize_message(back) == data
+    # Not the bytes: rclpy leaves CDR alignment padding (after a uint8) uninitialised.
+    assert plain(deserialize_message(serialize_message(back), type(msg))) == plain(msg)
 
 
 # ----------------------------------------------------------------------------------- the bag

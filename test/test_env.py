@@ -13,6 +13,7 @@ from gymnasium.utils import seeding
 from gymnasium.utils.env_checker import check_env
 
 from contingency_ros.env import LeftTurnEnv
+from contingency_ros.perception import Perception
 from contingency_ros.scenario import Scenario
 from contingency_ros.simulator import AGGRESSIVE, COOPERATIVE, Simulator
 
@@ -26,7 +27,15 @@ def env(scenario: Scenario) -> LeftTurnEnv:
 
 @pytest.fixture(scope="module")
 def noisy_scenario(scenario: Scenario) -> Scenario:
-    return scenario.replace(**{"observation.target_speed_noise_std_mps": 0.5})
+    return scenario.replace(**{"perception.speed_noise_std_mps": 0.5})
+
+
+@pytest.fixture(scope="module")
+def perceived_scenario(scenario: Scenario) -> Scenario:
+    """Every perception effect at once: position and speed noise and a sensing range."""
+    return scenario.replace(**{"perception.position_noise_std_m": 1.0,
+                               "perception.speed_noise_std_mps": 0.5,
+                               "perception.sensing_range_m": 40.0})
 
 
 def play(env: LeftTurnEnv, actions: Any, seed: int | None = None,
@@ -44,12 +53,13 @@ def play(env: LeftTurnEnv, actions: Any, seed: int | None = None,
 
 
 # ------------------------------------------------------------------------------ the API
-@pytest.mark.parametrize("variant", ["training", "mixed", "noisy"])
+@pytest.mark.parametrize("variant", ["training", "mixed", "noisy", "perceived"])
 def test_check_env_passes_without_warnings(scenario: Scenario, noisy_scenario: Scenario,
-                                           variant: str) -> None:
+                                           perceived_scenario: Scenario, variant: str) -> None:
     env = {"training": lambda: LeftTurnEnv(scenario),
            "mixed": lambda: LeftTurnEnv(scenario, p_aggressive=0.5),
-           "noisy": lambda: LeftTurnEnv(noisy_scenario)}[variant]()
+           "noisy": lambda: LeftTurnEnv(noisy_scenario),
+           "perceived": lambda: LeftTurnEnv(perceived_scenario)}[variant]()
     # Rendering is not implemented (render_modes is empty); its check only warns that an
     # unregistered env has no spec, so it is skipped. Every other warning is an error.
     with warnings.catch_warnings():
@@ -74,7 +84,8 @@ def test_spaces(env: LeftTurnEnv, sim: Simulator) -> None:
 
 
 def test_observations_stay_in_the_declared_bounds(scenario: Scenario,
-                                                  noisy_scenario: Scenario) -> None:
+                                                  noisy_scenario: Scenario,
+                                                  perceived_scenario: Scenario) -> None:
     rng = np.random.default_rng(0)
     policies = {
         "random": lambda t: int(rng.integers(0, 6)),
@@ -82,7 +93,7 @@ def test_observations_stay_in_the_declared_bounds(scenario: Scenario,
         "brake": lambda t: 0,         # a full episode of the traffic stream going by
     }
     seen = 0
-    for sc in (scenario, noisy_scenario):
+    for sc in (scenario, noisy_scenario, perceived_scenario):
         for p in (1.0, 0.0, 0.5):
             env = LeftTurnEnv(sc, p_aggressive=p)
             space = env.observation_space
@@ -288,9 +299,9 @@ def test_env_matches_the_simulator_stepped_directly(sim: Simulator, scenario: Sc
     assert steps > 100
 
 
-def test_noisy_env_observes_through_perceive(noisy_scenario: Scenario) -> None:
+def test_noisy_env_observes_through_perception(noisy_scenario: Scenario) -> None:
     env = LeftTurnEnv(noisy_scenario)
-    quiet = Simulator(noisy_scenario.replace(**{"observation.target_speed_noise_std_mps": 0.0}))
+    quiet = Simulator(noisy_scenario.replace(**{"perception.speed_noise_std_mps": 0.0}))
     obs, _ = env.reset(seed=9)
     truth = quiet.observation(env.state)[0]
     assert not np.array_equal(obs[3::2], truth[3::2])         # noisy target speeds
@@ -298,3 +309,22 @@ def test_noisy_env_observes_through_perceive(noisy_scenario: Scenario) -> None:
     assert obs[1] == truth[1]
     again, _ = env.reset(seed=9)
     np.testing.assert_array_equal(obs, again)                 # reproducible noise
+
+
+def test_the_env_perceives_with_its_own_np_random(perceived_scenario: Scenario) -> None:
+    """Reset draws the episode, then each observation is ``Perception.sense_batch`` with the
+    env's generator, step after step: the same numbers as the library's sensor."""
+    env = LeftTurnEnv(perceived_scenario)
+    sim = Simulator(perceived_scenario)
+    perception = Perception(sim)
+    rng, _ = seeding.np_random(21)
+    state = sim.sample_initial_state(rng, 1, p_aggressive=1.0)
+    obs, _ = env.reset(seed=21)
+    np.testing.assert_array_equal(obs, perception.sense_batch(state, [rng])[0])
+    for t in range(12):
+        obs, _, terminated, truncated, _ = env.step(t % 3)
+        sim.step(state, np.array([t % 3]))
+        np.testing.assert_array_equal(obs, perception.sense_batch(state, [rng])[0])
+        if terminated or truncated:
+            break
+    assert t == 11

@@ -12,7 +12,10 @@ import torch
 
 from contingency_ros.checkpoint import load_policy, save_policy
 from contingency_ros.cli.eval import main
-from contingency_ros.episodes import run_policy, sample_initial_configurations
+from contingency_ros.episodes import run_hcontrol, run_policy, sample_initial_configurations
+from contingency_ros.estimation import SceneEstimator
+from contingency_ros.evaluation import LABELS, PRIVILEGED
+from contingency_ros.planner import ContingencyPlanner
 from contingency_ros.qnetwork import QNetwork
 from contingency_ros.scenario import Scenario
 from contingency_ros.simulator import Simulator
@@ -98,6 +101,39 @@ def test_eval_set_override(scenario: Scenario, models: Path, tmp_path: Path,
     assert list(result["controllers"]) == ["pi_star", "hcontrol"]
     assert result["scenario_sha256"] == scenario.replace(**{"targets.count": 10}).digest()
     assert all(e["episodes"] == 3 for e in result["controllers"].values())
+
+
+def test_eval_privileged_row_and_noisy_rows(scenario: Scenario, models: Path, tmp_path: Path,
+                                           capsys: pytest.CaptureFixture[str]) -> None:
+    """``--privileged`` adds the ablation row (no paper figure); under perception noise every
+    row is what the library gives on the same episodes and noise streams."""
+    out = tmp_path / "privileged.json"
+    assert run([*base_args(models), "--controllers", "pi_star", "hcontrol_rbinit",
+                "--privileged", "--set", "perception.speed_noise_std_mps=0.5",
+                "--json", str(out)]) == 0
+    printed = capsys.readouterr().out
+    result = json.loads(out.read_text())
+    assert list(result["controllers"]) == ["pi_star", "hcontrol_rbinit", PRIVILEGED]
+    rows = [ln for ln in printed.splitlines() if ln.startswith(f"| {LABELS[PRIVILEGED]} |")]
+    assert len(rows) == 1 and rows[0].endswith("| — | — |")
+    noisy = scenario.replace(**{"perception.speed_noise_std_mps": 0.5})
+    sim = Simulator(noisy)
+    initial = sample_initial_configurations(sim, 3, 0)
+    pols = {n: load_policy(models / f"{n}.safetensors", noisy, allow_other_scenario=True)
+            for n in ("pi_star", "pi1_rbinit")}
+    direct = {
+        "pi_star": run_policy(sim, pols["pi_star"], initial, 0),
+        "hcontrol_rbinit": run_hcontrol(sim, [pols["pi_star"], pols["pi1_rbinit"]], initial, 0,
+                                        planner=ContingencyPlanner(sim, samples=10)),
+        PRIVILEGED: run_hcontrol(sim, [pols["pi_star"], pols["pi1_rbinit"]], initial, 0,
+                                 planner=ContingencyPlanner(sim, samples=10),
+                                 estimator=SceneEstimator(sim, privileged=True)),
+    }
+    for name, res in direct.items():
+        entry = result["controllers"][name]
+        assert entry["success_rate"] == pytest.approx(np.mean([r.success for r in res]))
+        wins = [r.score for r in res if r.success]
+        assert entry["avg_score"] == (pytest.approx(np.mean(wins)) if wins else None)
 
 
 def test_eval_unknown_field_exits_2(models: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -15,6 +15,8 @@ from numpy.typing import NDArray
 from contingency_ros.belief import Belief, sample_configurations
 from contingency_ros.controller import HierarchicalController
 from contingency_ros.episodes import run_hcontrol, run_hcontrol_episode
+from contingency_ros.estimation import SceneEstimator
+from contingency_ros.perception import Perception
 from contingency_ros.planner import ContingencyPlanner, Policy, choose_policy
 from contingency_ros.scenario import load_scenario
 from contingency_ros.scripted import (
@@ -43,8 +45,6 @@ class CountingPolicy:
     def __call__(self, obs: NDArray[np.float32]) -> NDArray[np.integer]:
         self.batches.append(int(obs.shape[0]))
         return self.inner(obs)
-
-
 
 
 def danger_state() -> SimState:
@@ -221,7 +221,7 @@ def test_estimates_match_a_brute_force_loop(sim: Simulator, pruned: bool) -> Non
     if pruned:   # small enough to be enumerated
         support[[5, 7], COOPERATIVE] = False
         support[6, AGGRESSIVE] = False
-    belief = Belief(support)
+    belief = Belief.from_support(support)
     planner = ContingencyPlanner(sim, samples=48)
     policies: list[Policy] = [go_policy(sim), GapAcceptancePolicy(sim, gap_s=1.0),
                               ConstantPolicy(3), StopBeforeConflictPolicy(sim)]
@@ -380,21 +380,53 @@ def test_run_hcontrol_results_are_consistent(sim: Simulator, hcontrol_results) -
     assert by_hand == results
 
 
-def test_controller_exposes_the_belief_and_updates(sim: Simulator) -> None:
+def test_controller_plans_from_the_estimate_of_the_perceived_scene(sim: Simulator) -> None:
+    """H-control sees only the perceived scene: it plans from the estimator's model of it and
+    the chosen policy acts on that model's observation, which with exact perception is the
+    simulator's own observation of the true state, bit for bit."""
     initial = sim.sample_initial_state(np.random.default_rng(5), 1, p_aggressive=0.5)
     controller = HierarchicalController(sim, [go_policy(sim), StopBeforeConflictPolicy(sim)],
                                         np.random.default_rng(0),
                                         ContingencyPlanner(sim, samples=32))
-    controller.reset(N)
+    perception = Perception(sim)
+    controller.reset()
     state = initial.copy()
-    first = controller.act(sim.perceive(state))
-    assert first.belief_update is None
+    first = controller.act(perception.sense(state, None))
+    assert first.decision.belief is first.estimate.belief
+    np.testing.assert_array_equal(first.estimate.belief.probabilities, np.full((N, 2), 0.5))
+    np.testing.assert_array_equal(first.observation, sim.observation(state))
+    np.testing.assert_array_equal(first.estimate.state.target_d_m, state.target_d_m)
     assert first.action == int(controller.policies[first.policy_index](
-        sim.observation(state))[0])
+        first.observation)[0])
+    applied = float(sim.accelerations_mps2[first.action])
     sim.step(state, np.array([first.action]))
-    second = controller.act(sim.perceive(state))
-    assert second.belief_update is not None
-    assert controller.belief is second.belief_update.belief
+    second = controller.act(perception.sense(state, None, 0, applied))
+    assert second.decision.belief is second.estimate.belief
+    assert second.estimate.state.decision_index[0] == 1
+    np.testing.assert_array_equal(second.estimate.state.target_v_mps, state.target_v_mps)
+    np.testing.assert_array_equal(second.observation, sim.observation(state))
+    # reset() starts the next episode afresh: the same scene gives the first estimate again.
+    controller.reset()
+    again = controller.act(perception.sense(initial, None))
+    np.testing.assert_array_equal(again.estimate.belief.probabilities,
+                                  first.estimate.belief.probabilities)
+    assert again.action == first.action
+
+
+def test_a_privileged_controller_is_given_the_truth(sim: Simulator) -> None:
+    initial = sim.sample_initial_state(np.random.default_rng(6), 1, p_aggressive=0.5)
+    controller = HierarchicalController(sim, [go_policy(sim), StopBeforeConflictPolicy(sim)],
+                                        np.random.default_rng(0),
+                                        ContingencyPlanner(sim, samples=32),
+                                        SceneEstimator(sim, privileged=True))
+    assert controller.privileged and not HierarchicalController(sim, [go_policy(sim)],
+                                                                np.random.default_rng(0)).privileged
+    scene = Perception(sim).sense(initial, None)
+    with pytest.raises(ValueError, match="true state"):
+        controller.act(scene)
+    step = controller.act(scene, truth=initial)
+    np.testing.assert_array_equal(step.estimate.state.target_desired_v_mps,
+                                  initial.target_desired_v_mps)
 
 
 # ------------------------------------------------------------------------- bad inputs

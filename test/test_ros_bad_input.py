@@ -1,7 +1,8 @@
-"""Bad input over the wire: the test process publishes malformed observations, scenes, weights,
-descriptions, commands and episode events into a running stack (real processes, realtime sim at
-10 Hz). Every one must be dropped with a diagnostic naming the problem; no node may crash, and
-the commands must keep coming from trusted policies."""
+"""Bad input over the wire: the test process publishes malformed observations, scenes
+(contingency_msgs/PerceivedScene), weights, descriptions, commands and episode events into a
+running stack (real processes, realtime sim at 10 Hz). Every one must be dropped with a
+diagnostic naming the problem; no node may crash, and the commands must keep coming from
+trusted policies."""
 
 from __future__ import annotations
 
@@ -16,9 +17,9 @@ import pytest
 import torch
 from geometry_msgs.msg import AccelStamped
 from safetensors.torch import save as safetensors_save
-from sensor_msgs.msg import JointState
 from std_msgs.msg import Float32MultiArray, MultiArrayDimension, String
 
+from contingency_msgs.msg import PerceivedScene, PerceivedTarget
 from contingency_ros.ros import qos, topics
 from contingency_ros.ros.convert import DIGEST_PREFIX, action_msg, json_msg, weights_msg
 from contingency_ros.ros.testing import NodeSet, Probe, write_checkpoints
@@ -29,7 +30,8 @@ DOMAIN = 131
 SC = load_scenario()
 OBS_SIZE = SC.observation.size
 N_TARGETS = SC.targets.count
-FAR = "e999999/d0"     # a label no real decision has: rejection must come from the content
+FAR_EPISODE = 999999
+FAR = f"e{FAR_EPISODE}/d0"   # a label no real decision has: rejection must come from the content
 
 
 class Env:
@@ -129,45 +131,65 @@ def test_duplicate_and_stale_labels(env: Env) -> None:
     # (the sim went on meanwhile), and the newer one is in a far episode, so that it is newer
     # than anything the sim can have sent by the time it arrives.
     old = env.latest_label()
-    scene = JointState(name=["ego"] + [f"target_{i}" for i in range(N_TARGETS)],
-                       position=[1.0] * (N_TARGETS + 1), velocity=[5.0] * (N_TARGETS + 1),
-                       effort=[0.0] + [9.0] * N_TARGETS)
-    scene.header.frame_id = str(old)
-    env.probe.publish(scene, topics.SCENE, qos.STATE)
-    scene.header.frame_id = str(Label(old.episode + 100_000, 0))
-    env.probe.publish(scene, topics.SCENE, qos.STATE)          # stamp 0: older than any
+    stale = _scene(old.episode, old.decision)
+    env.probe.publish(stale, topics.SCENE, qos.STATE)
+    newer = _scene(old.episode + 100_000, 0)                   # stamp 0: older than any
+    env.probe.publish(newer, topics.SCENE, qos.STATE)
     assert env.probe.wait(lambda: bool(env.problems("planner_node", "duplicate_label", since)
                                        or env.problems("planner_node", "out_of_order_label",
                                                        since)), 15.0, env.check)
     env.expect("planner_node", "out_of_order_stamp", 1, since)
 
 
+def _scene(episode: int = FAR_EPISODE, decision: int = 0, targets: int = N_TARGETS,
+           **ego: float) -> PerceivedScene:
+    """A well-formed scene (stamp 0) of ``targets`` targets; ``ego`` sets the ego's fields."""
+    msg = PerceivedScene(episode=episode, decision=decision, ego_progress_m=1.0,
+                         ego_speed_mps=5.0, ego_applied_accel_mps2=0.0)
+    msg.header.frame_id = topics.MAP_FRAME
+    for k, v in ego.items():
+        setattr(msg, k, v)
+    msg.targets = [PerceivedTarget(id=i, distance_m=10.0 + 5.0 * i, speed_mps=9.0)
+                   for i in range(targets)]
+    return msg
+
+
+def _with_target(msg: PerceivedScene, index: int, **fields: float) -> PerceivedScene:
+    for k, v in fields.items():
+        setattr(msg.targets[index], k, v)
+    return msg
+
+
 def test_malformed_scenes(env: Env) -> None:
+    """Each is in a far episode: accepted, it would start that episode in the planner (and
+    every real scene after it would be refused as out of order), so each must be refused for
+    its content."""
     since = time.monotonic()
-    n = N_TARGETS + 1
-    names = ["ego"] + [f"target_{i}" for i in range(N_TARGETS)]
-
-    def scene(**kw: object) -> JointState:
-        fields = {"name": names, "position": [1.0] * n, "velocity": [5.0] * n,
-                  "effort": [0.0] + [9.0] * N_TARGETS, **kw}
-        msg = JointState(**{k: v for k, v in fields.items() if k != "frame_id"})
-        msg.header.frame_id = str(fields.get("frame_id", FAR))
-        return msg
-
-    bad = [scene(velocity=[5.0] * (n - 1)),                      # inconsistent lengths
-           scene(position=[math.nan] * n),                       # NaN
-           scene(name=["a"] * n),                                # wrong joint names
-           scene(name=names[:-1], position=[1.0] * (n - 1), velocity=[5.0] * (n - 1),
-                 effort=[0.0] * (n - 1)),                        # wrong target count
-           scene(frame_id="episode three"),                      # not a label
-           scene(velocity=[-5.0] * n)]                           # negative speeds
+    duplicate = _scene()
+    duplicate.targets[1].id = duplicate.targets[0].id
+    bad = [_with_target(_scene(), 0, distance_m=math.nan),              # NaN
+           _with_target(_scene(), 1, speed_mps=math.inf),               # inf
+           _scene(ego_progress_m=math.nan),                             # NaN ego field
+           _scene(ego_applied_accel_mps2=math.nan),
+           _with_target(_scene(), 2, speed_mps=-5.0),                   # negative speed
+           _scene(ego_speed_mps=-1.0),
+           _with_target(_scene(), 0, speed_variance_m2ps2=-1.0),        # negative variance
+           _with_target(_scene(), 0, speed_mps=1e6),                    # not physical
+           duplicate,                                                   # duplicate track ids
+           _scene(targets=1025)]                                        # too many targets
     for msg in bad:
         env.probe.publish(msg, topics.SCENE, qos.STATE)
     got = env.expect("planner_node", "bad_scene", len(bad), since)
     texts = " | ".join(s.message for s in got)
-    for needle in ("inconsistent array lengths", "NaN or inf", "joint names", "targets",
-                   "not of the form", "speeds outside"):
-        assert needle in texts, texts
+    for needle in ("NaN or inf", "ego_s_m is nan", "applied_accel_mps2 is nan",
+                   "a speed is negative", "variance is negative", "speeds outside",
+                   "must be distinct", "more than 1024"):
+        assert needle in texts, (needle, texts)
+    assert all(f"scene e{FAR_EPISODE}/d0" in s.message for s in got), texts
+    # The planner stayed on the sim's episodes.
+    t = time.monotonic()
+    assert env.probe.wait(lambda: len(env.probe.decisions_since(t)) >= 3, 15.0, env.check)
+    assert all(d["episode"] < FAR_EPISODE for d in env.probe.decisions_since(since))
 
 
 def test_weights_failing_digest_and_oversize_weights_are_refused(env: Env) -> None:
@@ -233,11 +255,14 @@ def test_bad_commands_and_episode_events(env: Env) -> None:
     got = env.expect("sim_node", "bad_command", 3, since)
     texts = " | ".join(s.message for s in got)
     assert "not in the action set" in texts and "acceleration is nan" in texts, texts
+    # The policy nodes read the episode events (the planner does not subscribe to them: it
+    # starts an episode at its first scene). Subscribers: both policies and the probe.
     for text in ("not json", json.dumps({"event": "start", "episode": "x", "seed": 0}),
                  json.dumps([1, 2])):
         env.probe.publish(String(data=text), topics.EPISODE, qos.EPISODE, subscribers=3)
-    env.expect("planner_node", "bad_episode_event", 3, since)
     env.expect("policy_pi_star", "bad_episode_event", 3, since)
+    env.expect("policy_pi1", "bad_episode_event", 3, since)
+    assert not env.problems("planner_node", "bad_episode_event", since)
 
 
 def test_nodes_survived_and_commands_kept_coming_from_trusted_policies(env: Env) -> None:

@@ -1,6 +1,9 @@
 """Offline == ROS: the stack in lockstep, through real processes and DDS, reproduces offline
 H-control (``contingency_ros.episodes.run_hcontrol``) episode by episode: same outcome, number
-of decisions, score, and the same policy chosen at every decision."""
+of decisions, score, and the same policy chosen at every decision. Once with exact perception
+(the policy nodes' served actions drive) and once under sensor noise (every node on the same
+noisy scenario: the sim perceives with ``perception_rng(seed, k)`` as offline evaluation does,
+and the command is the mirror's action on the planner's estimate)."""
 
 from __future__ import annotations
 
@@ -8,37 +11,47 @@ import json
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
+
+import yaml
 
 from contingency_ros.checkpoint import load_policy
 from contingency_ros.episodes import run_hcontrol, sample_initial_configurations
 from contingency_ros.ros.processes import node_environment
 from contingency_ros.ros.testing import write_checkpoints
-from contingency_ros.scenario import load_scenario
+from contingency_ros.scenario import DEFAULT_SCENARIO_PATH, Scenario, load_scenario
 from contingency_ros.simulator import Simulator
 
 DOMAIN = 111
+NOISY_DOMAIN = 112
 EPISODES = 24
+NOISY_EPISODES = 24
 SEED = 5
+NOISE = {"position_noise_std_m": 0.5, "speed_noise_std_mps": 0.5}
+# Every node that loads the scenario: the sim, the planner and both policy nodes.
+SCENARIO_NODES = ("sim_node", "planner_node", "policy_pi_star", "policy_pi1")
 
 
-def test_lockstep_stack_reproduces_offline_hcontrol(tmp_path: Path) -> None:
-    models = write_checkpoints(tmp_path / "models", [("pi_star", "optimal", 0),
-                                                     ("pi1_rbinit", "contingency", 1)])
+def _run_stack(tmp_path: Path, domain: int, models: Path, episodes: int,
+               extra: list[str]) -> list[dict[str, Any]]:
     out = tmp_path / "run.json"
     proc = subprocess.run(
         [sys.executable, "-m", "contingency_ros.cli.stack", "--models", str(models),
-         "--episodes", str(EPISODES), "--seed", str(SEED), "--mode", "lockstep",
-         "--domain-id", str(DOMAIN), "--log-dir", str(tmp_path / "logs"), "--json", str(out),
-         "--quiet", "--startup-timeout", "150"],
-        capture_output=True, text=True, timeout=600, env=node_environment(DOMAIN))
+         "--episodes", str(episodes), "--seed", str(SEED), "--mode", "lockstep",
+         "--domain-id", str(domain), "--log-dir", str(tmp_path / "logs"), "--json", str(out),
+         "--quiet", "--startup-timeout", "150", *extra],
+        capture_output=True, text=True, timeout=600, env=node_environment(domain))
     assert proc.returncode == 0, proc.stdout + proc.stderr
-    ros = json.loads(out.read_text())["episodes"]
-    assert [e["episode"] for e in ros] == list(range(EPISODES))
+    ros: list[dict[str, Any]] = json.loads(out.read_text())["episodes"]
+    assert [e["episode"] for e in ros] == list(range(episodes))
+    return ros
 
-    sim = Simulator(load_scenario())
+
+def _compare(ros: list[dict[str, Any]], scenario: Scenario, models: Path) -> None:
+    sim = Simulator(scenario)
     policies = [load_policy(models / f"{n}.safetensors", sim.scenario)
                 for n in ("pi_star", "pi1_rbinit")]
-    offline = run_hcontrol(sim, policies, sample_initial_configurations(sim, EPISODES, SEED),
+    offline = run_hcontrol(sim, policies, sample_initial_configurations(sim, len(ros), SEED),
                            SEED)
     names = ("pi_star", "pi1")      # the stack's names for the two policies, in role order
     for k, (off, on) in enumerate(zip(offline, ros, strict=True)):
@@ -53,3 +66,32 @@ def test_lockstep_stack_reproduces_offline_hcontrol(tmp_path: Path) -> None:
     # Not a degenerate run: both outcomes and both policies occur.
     assert len({e["outcome"] for e in ros}) >= 2
     assert {n for e in ros for n in e["chosen"]} == set(names)
+
+
+def test_lockstep_stack_reproduces_offline_hcontrol(tmp_path: Path) -> None:
+    models = write_checkpoints(tmp_path / "models", [("pi_star", "optimal", 0),
+                                                     ("pi1_rbinit", "contingency", 1)])
+    ros = _run_stack(tmp_path, DOMAIN, models, EPISODES, [])
+    _compare(ros, load_scenario(), models)
+    # Exact perception: the estimate is the reading, so the policy nodes' actions drive.
+    assert sum(e["sources"].get("policy_node", 0) for e in ros) > 0
+
+
+def test_lockstep_stack_reproduces_offline_hcontrol_under_sensor_noise(tmp_path: Path) -> None:
+    data = yaml.safe_load(DEFAULT_SCENARIO_PATH.read_text())
+    data["perception"].update(NOISE)
+    path = tmp_path / "noisy.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    scenario = load_scenario(path)
+    assert scenario.perception.position_noise_std_m == 0.5
+    assert scenario.perception.speed_noise_std_mps == 0.5
+    assert scenario.digest() != load_scenario().digest()
+    models = write_checkpoints(tmp_path / "models", [("pi_star", "optimal", 0),
+                                                     ("pi1_rbinit", "contingency", 1)],
+                               scenario=scenario)
+    extra = [a for node in SCENARIO_NODES for a in ("--set", f"{node}.scenario={path}")]
+    ros = _run_stack(tmp_path, NOISY_DOMAIN, models, NOISY_EPISODES, extra)
+    _compare(ros, scenario, models)
+    # Under noise the planner's estimate differs from the raw reading the policy nodes act
+    # on: the command is its mirror's action on the estimate.
+    assert sum(e["sources"].get("mirror", 0) for e in ros) > 0

@@ -5,6 +5,7 @@ entry points (node scripts, launch file)."""
 from __future__ import annotations
 
 import ast
+import copy
 import math
 import os
 import stat
@@ -17,8 +18,11 @@ from geometry_msgs.msg import AccelStamped
 from rclpy.parameter import Parameter
 from std_msgs.msg import Float32MultiArray, String, UInt8MultiArray
 
+from contingency_msgs.msg import PerceivedScene as PerceivedSceneMsg
+from contingency_msgs.msg import PerceivedTarget
 from contingency_ros.cli.stack import read_config, stack_nodes
 from contingency_ros.episodes import episode_initial_state
+from contingency_ros.perception import PerceivedScene, Perception
 from contingency_ros.ros import topics
 from contingency_ros.ros.convert import (
     MarkerBuilder,
@@ -26,6 +30,7 @@ from contingency_ros.ros.convert import (
     SceneCodec,
     action_msg,
     command_msg,
+    ground_truth_msg,
     observation_msg,
     odom_msg,
     parse_action,
@@ -38,8 +43,9 @@ from contingency_ros.ros.convert import (
 from contingency_ros.ros.processes import ros_value
 from contingency_ros.ros.testing import write_checkpoints
 from contingency_ros.ros.topics import Label, LabelError
+from contingency_ros.scenario import load_scenario
 from contingency_ros.scripted import SafeFallbackPolicy
-from contingency_ros.simulator import Simulator
+from contingency_ros.simulator import SimState, Simulator
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -59,47 +65,111 @@ def test_labels_and_policy_topics() -> None:
         topics.policy_topic("bad name", "action")
 
 
+def _scene(sim: Simulator, seed: int = 4, episode: int = 2, steps: int = 1,
+           noise: np.random.Generator | None = None) -> tuple[SimState, PerceivedScene]:
+    """The true state and its perceived scene after ``steps`` decisions of episode
+    ``episode`` of run ``seed`` (the last action applied: index 4)."""
+    state = episode_initial_state(sim, seed, episode)
+    for _ in range(steps):
+        sim.step(state, np.array([4]))
+    applied = float(sim.accelerations_mps2[4]) if steps else 0.0
+    return state, Perception(sim).sense(state, noise, episode, applied)
+
+
 def test_scene_round_trip_is_exact(sim: Simulator) -> None:
-    codec = SceneCodec(sim.scenario.targets.count, sim.scenario.ego.max_speed_mps)
-    state = episode_initial_state(sim, 4, 2)
-    sim.step(state, np.array([4]))
-    msg = codec.message(state, Label(2, 1), 1_500_000_000, -1.0)
-    assert msg.header.frame_id == "e2/d1" and msg.header.stamp.sec == 1
-    assert msg.name[:2] == ["ego", "target_0"] and len(msg.name) == state.target_count + 1
+    codec = SceneCodec(sim.scenario.ego.max_speed_mps)
+    state, seen = _scene(sim)
+    msg = codec.message(seen, 1_500_000_000)
+    assert isinstance(msg, PerceivedSceneMsg)
+    assert (msg.episode, msg.decision) == (2, 1)
+    assert msg.header.frame_id == topics.MAP_FRAME and msg.header.stamp.sec == 1
+    assert [t.id for t in msg.targets] == seen.target_id.tolist()
     scene = codec.parse(msg)
     assert scene.label == Label(2, 1) and scene.stamp_ns == 1_500_000_000
-    assert scene.applied_accel_mps2 == -1.0
-    for f in ("ego_s_m", "ego_v_mps", "target_d_m", "target_v_mps", "target_desired_v_mps"):
-        assert np.array_equal(getattr(scene.state, f), getattr(state, f)), f
-    assert scene.state.decision_index.tolist() == [1]
-    assert not scene.state.behaviour.any()          # behaviour never travels
-    np.testing.assert_array_equal(sim.observation(scene.state), sim.observation(state))
+    back = scene.scene
+    assert back.applied_accel_mps2 == seen.applied_accel_mps2 == sim.accelerations_mps2[4]
+    for f in ("ego_s_m", "ego_v_mps", "episode", "decision"):
+        assert getattr(back, f) == getattr(seen, f), f
+    for f in ("target_id", "target_d_m", "target_v_mps", "target_d_var_m2",
+              "target_v_var_m2ps2"):
+        assert np.array_equal(getattr(back, f), getattr(seen, f)), f
+    # Nothing hidden travels: no behaviour, no desired speed anywhere in the message.
+    fields = set(PerceivedSceneMsg.get_fields_and_field_types()) | set(
+        PerceivedTarget.get_fields_and_field_types())
+    assert not {f for f in fields if "behaviour" in f or "desired" in f}, fields
+    perception = Perception(sim)
+    np.testing.assert_array_equal(perception.observation(back), perception.observation(seen))
+    # Exact perception: the observation of the scene is the simulator's own.
+    np.testing.assert_array_equal(perception.observation(back), sim.observation(state))
+
+
+def test_scene_with_noise_round_trips_its_variances() -> None:
+    noisy = Simulator(load_scenario(overrides=["perception.speed_noise_std_mps=0.5",
+                                               "perception.position_noise_std_m=0.5"]))
+    codec = SceneCodec(noisy.scenario.ego.max_speed_mps)
+    _, seen = _scene(noisy, noise=np.random.default_rng(3))
+    back = codec.parse(codec.message(seen, 0)).scene
+    assert np.array_equal(back.target_d_m, seen.target_d_m)
+    assert np.array_equal(back.target_v_var_m2ps2, np.full(seen.target_count, 0.25))
+    assert np.array_equal(back.target_d_var_m2, np.full(seen.target_count, 0.25))
 
 
 def test_scene_validation(sim: Simulator) -> None:
-    n = sim.scenario.targets.count
-    codec = SceneCodec(n, sim.scenario.ego.max_speed_mps)
-    good = codec.message(episode_initial_state(sim, 0, 0), Label(0, 0), 0, 0.0)
+    codec = SceneCodec(sim.scenario.ego.max_speed_mps, max_targets=16)
+    _, seen = _scene(sim, steps=0)
+    good = codec.message(seen, 0)
+    n = len(good.targets)
 
-    def bad(**changes: object) -> str:
-        msg = codec.message(episode_initial_state(sim, 0, 0), Label(0, 0), 0, 0.0)
-        for k, v in changes.items():
-            if k == "frame_id":
-                msg.header.frame_id = str(v)
-            else:
-                setattr(msg, k, v)
+    def bad(msg: PerceivedSceneMsg) -> str:
         with pytest.raises(MessageError) as err:
             codec.parse(msg)
         return str(err.value)
 
-    assert codec.parse(good).label == Label(0, 0)
-    assert "inconsistent array lengths" in bad(velocity=[1.0] * n)
-    assert "targets" in bad(name=good.name[:-1], position=good.position[:-1],
-                            velocity=good.velocity[:-1], effort=good.effort[:-1])
-    assert "joint names" in bad(name=["x"] * (n + 1))
-    assert "NaN or inf" in bad(position=[math.inf] * (n + 1))
-    assert "speeds outside" in bad(velocity=[-1.0] * (n + 1))
-    assert "not of the form" in bad(frame_id="map")
+    def changed(ego: dict[str, float] | None = None, target: int = 0,
+                **fields: float) -> PerceivedSceneMsg:
+        msg = copy.deepcopy(good)
+        for k, v in (ego or {}).items():
+            setattr(msg, k, v)
+        for k, v in fields.items():
+            setattr(msg.targets[target], k, v)
+        return msg
+
+    assert codec.parse(good).label == Label(2, 0)
+    assert n >= 2
+    assert "NaN or inf" in bad(changed(distance_m=math.nan))
+    assert "NaN or inf" in bad(changed(target=1, speed_mps=math.inf))
+    assert "ego_speed_mps" not in bad(changed({"ego_progress_m": math.nan}))
+    assert "ego_s_m is nan" in bad(changed({"ego_progress_m": math.nan}))
+    assert "applied_accel_mps2 is inf" in bad(changed({"ego_applied_accel_mps2": math.inf}))
+    assert "negative" in bad(changed(speed_mps=-1.0))
+    assert "negative" in bad(changed({"ego_speed_mps": -0.5}))
+    assert "variance is negative" in bad(changed(speed_variance_m2ps2=-1.0))
+    assert "variance is negative" in bad(changed(distance_variance_m2=-1e-9))
+    assert "speeds outside" in bad(changed(speed_mps=1e6))
+    dup = copy.deepcopy(good)
+    dup.targets[1].id = dup.targets[0].id
+    assert "must be distinct" in bad(dup)
+    many = copy.deepcopy(good)
+    many.targets = [PerceivedTarget(id=i, distance_m=10.0 + i, speed_mps=5.0)
+                    for i in range(17)]
+    assert "17 targets, more than 16" in bad(many)
+    # Targets the scenario does not have are not malformed (another perception stack may
+    # track more, or fewer): they are planned with.
+    other = copy.deepcopy(good)
+    other.targets = [PerceivedTarget(id=100 + i, distance_m=20.0 * i, speed_mps=8.0)
+                     for i in range(3)]
+    assert codec.parse(other).scene.target_id.tolist() == [100, 101, 102]
+    assert codec.parse(PerceivedSceneMsg()).scene.target_count == 0
+
+
+def test_ground_truth_message_carries_what_the_scene_does_not(sim: Simulator) -> None:
+    state, seen = _scene(sim, steps=2)
+    msg = ground_truth_msg(state, 4, 2, seen.target_id, 7)
+    assert (msg.episode, msg.decision, msg.seed) == (2, 2, 4)
+    assert [t.behaviour for t in msg.targets] == state.behaviour[0].tolist()
+    assert [t.desired_speed_mps for t in msg.targets] == state.target_desired_v_mps[0].tolist()
+    assert [t.id for t in msg.targets] == list(range(state.target_count))
+    assert all(t.perceived == (t.id in seen.target_id.tolist()) for t in msg.targets)
 
 
 def test_observation_and_action_round_trip_and_validation(sim: Simulator) -> None:

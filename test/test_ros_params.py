@@ -31,6 +31,7 @@ STARTUP_CASES: list[tuple[str, dict[str, object], str]] = [
     ("policy_node", {"policy_name": "bad name!"}, "policy_name"),
     ("planner_node", {"action_deadline_s": -0.5}, "action_deadline_s"),
     ("planner_node", {"graph_poll_period_s": 0.0}, "graph_poll_period_s"),
+    ("planner_node", {"seed": -1}, "seed"),
 ]
 
 
@@ -74,6 +75,8 @@ def running(tmp_path_factory: pytest.TempPathFactory, models: Path) -> Iterator[
     ("sim_node", {"command_timeout_s": -1.0}, "out of range"),
     ("sim_node", {"mode": "realtime"}, "read-only"),
     ("sim_node", {"seed": 5}, "read-only"),
+    ("sim_node", {"ground_truth": False}, "read-only"),
+    ("planner_node", {"seed": 5}, "read-only"),
     ("planner_node", {"action_deadline_s": -0.01}, "out of range"),
     ("planner_node", {"samples": 10}, "read-only"),
     ("policy_pi_star", {"role": "other"}, "read-only"),

@@ -136,6 +136,8 @@ def test_stack_runs_episodes_and_stops_cleanly(tmp_path: Path, models: Path) -> 
     assert report["exit_codes"] == dict.fromkeys(pids, 0)
     for ep in report["episodes"]:
         assert ep["outcome"] in ("success", "collision", "timeout")
+        # mu reaches the evaluation through /sim/ground_truth (episode events do not carry it).
+        assert ep["seed"] == 2 and ep["mu"] is not None and set(ep["mu"]) <= {0, 1}
         assert ep["steps"] == len(ep["chosen"]) >= 1
         assert set(ep["chosen"]) <= {"pi_star", "pi1"}
         assert ep["fallback_decisions"] == 0

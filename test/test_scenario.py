@@ -115,7 +115,9 @@ def test_digest_is_stable(tmp_path: Path, scenario: Scenario) -> None:
 
 @pytest.mark.parametrize("dotted", ["vehicles.length_m", "targets.count",
                                     "targets.idm.minimum_gap_m", "ego.accelerations_mps2",
-                                    "reward.step", "scenario_version"])
+                                    "reward.step", "scenario_version",
+                                    "perception.speed_noise_std_mps",
+                                    "belief.max_likelihood_ratio"])
 def test_digest_changes_with_any_value(scenario: Scenario, dotted: str) -> None:
     node: Any = scenario.to_dict()
     for key in dotted.split("."):
@@ -167,9 +169,27 @@ def test_replace_validates(scenario: Scenario, dotted: str, value: Any, why: str
     assert why in str(info.value)
 
 
+def test_an_optional_field_takes_null_or_a_value(tmp_path: Path, scenario: Scenario) -> None:
+    assert scenario.perception.sensing_range_m is None
+    ranged = scenario.replace(**{"perception.sensing_range_m": 40})
+    assert ranged.perception.sensing_range_m == 40.0
+    assert isinstance(ranged.perception.sensing_range_m, float)
+    assert ranged.digest() != scenario.digest()
+    assert ranged.replace(**{"perception.sensing_range_m": None}) == scenario
+    data = set_path(packaged_data(), "perception.sensing_range_m", 25.5)
+    assert load_scenario(write_yaml(tmp_path, data)).perception.sensing_range_m == 25.5
+    assert load_scenario(None, ["perception.sensing_range_m=null"]) == scenario
+
+
+def test_a_choice_field_takes_each_of_its_choices(scenario: Scenario) -> None:
+    assert scenario.belief.update == "likelihood"
+    assert scenario.replace(**{"belief.update": "consistency"}).belief.update == "consistency"
+
+
 # ------------------------------------------------------------------------ field-level refusals
 @pytest.mark.parametrize("dotted", ["planner", "vehicles.length_m", "targets.idm.time_headway_s",
-                                    "targets.cooperative.yield_speed_mps"])
+                                    "targets.cooperative.yield_speed_mps", "perception",
+                                    "perception.sensing_range_m", "belief.update"])
 def test_missing_field_is_refused(tmp_path: Path, dotted: str) -> None:
     message = refusal(tmp_path, lambda d: del_path(d, dotted))
     assert f"scenario field '{dotted}' is missing" in message
@@ -203,7 +223,16 @@ def test_unknown_field_is_refused(tmp_path: Path, dotted: str, where: str) -> No
     ("vehicles.width_m", 0.0, "must be > 0.0"),
     ("geometry.exit_length_m", -0.5, "must be >= 0.0"),
     ("targets.count", 0, "must be >= 1"),
-    ("observation.target_speed_noise_std_mps", -0.1, "must be >= 0.0"),
+    ("perception.speed_noise_std_mps", -0.1, "must be >= 0.0"),
+    ("perception.position_noise_std_m", -1.0, "must be >= 0.0"),
+    ("perception.sensing_range_m", 0.0, "must be > 0.0"),
+    ("perception.sensing_range_m", "far", "expected a number"),
+    ("belief.update", "bayes", "must be one of likelihood, consistency"),
+    ("belief.update", 1.0, "expected a string"),
+    ("belief.support_threshold", 0.5, "must be < 0.5"),
+    ("belief.support_threshold", 0.0, "must be > 0.0"),
+    ("belief.max_likelihood_ratio", 1.0, "must be > 1.0"),
+    ("belief.desired_speed_hypotheses", 0, "must be >= 1"),
     ("ego.accelerations_mps2", [1.0], "needs at least 2 values"),
 ])
 def test_bad_value_is_refused_naming_path_and_value(tmp_path: Path, dotted: str, value: Any,

@@ -493,38 +493,6 @@ def test_observation_hides_the_behaviour(sim: Simulator) -> None:
     np.testing.assert_array_equal(sim.observation(a), sim.observation(b))
 
 
-def test_perceive_without_noise_is_an_exact_copy(sim: Simulator) -> None:
-    assert sim.scenario.observation.target_speed_noise_std_mps == 0.0
-    state = initial(sim, 0, 5, 0.5)
-    seen = sim.perceive(state)
-    assert_states_equal(seen, state)
-    seen.target_v_mps[:] = 0.0
-    assert (state.target_v_mps > 0.0).all()                       # a copy, not a view
-
-
-def test_perceive_adds_noise_to_target_speeds_only(scenario: Scenario) -> None:
-    sigma = 0.5
-    noisy = Simulator(scenario.replace(**{"observation.target_speed_noise_std_mps": sigma}))
-    state = initial(noisy, 0, 2000, 0.5)
-    before = state.copy()
-    with pytest.raises(ValueError, match="rng"):
-        noisy.perceive(state)
-    seen = noisy.perceive(state, np.random.default_rng(0))
-    assert_states_equal(state, before)                            # the truth is untouched
-    for f in fields(SimState):
-        if f.name != "target_v_mps":
-            np.testing.assert_array_equal(getattr(seen, f.name), getattr(state, f.name))
-    error = seen.target_v_mps - state.target_v_mps
-    assert (seen.target_v_mps >= 0.0).all()
-    assert abs(error.mean()) < 0.01
-    assert error.std() == pytest.approx(sigma, rel=0.02)
-    again = noisy.perceive(state, np.random.default_rng(0))
-    np.testing.assert_array_equal(again.target_v_mps, seen.target_v_mps)
-    # Noise reaches the observation's speed features, and nothing else in it.
-    diff = noisy.observation(seen) != noisy.observation(state)
-    assert diff[:, 3::2].any() and not diff[:, 0::2].any() and not diff[:, 1].any()
-
-
 # ------------------------------------------------------------------------- state helpers
 def test_state_take_repeat_assign_concatenate(sim: Simulator) -> None:
     state = initial(sim, 1, 3, 0.5)

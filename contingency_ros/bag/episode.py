@@ -1,7 +1,15 @@
-"""Episodes as the bag tells them: the sim's start and end events (seed, true behaviours μ,
-outcome, score, steps), the scene at every decision (ego and target speeds and positions) and
-the planner's decisions (chosen policy, source, belief p(aggressive) per target, estimated
-collision rate per policy). ``summary`` prints it; ``plot`` draws it.
+"""Episodes as the bag tells them: the sim's start and end events (seed, outcome, score,
+steps), the hidden truth (behaviours μ and desired speeds, from ``/sim/ground_truth``), the
+scene at every decision (ego and perceived targets' speeds and positions) and the planner's
+decisions (chosen policy, source, belief p(aggressive) per target, estimated collision rate
+per policy). ``summary`` prints it; ``plot`` draws it.
+
+Targets are identified by their track id (``PerceivedTarget.id``, ``TargetTruth.id``, the
+planner's ``"target_ids"``): every per-target tuple of an episode is in the order of
+``EpisodeTrace.target_ids`` (the sorted ids; the stack's ids are 0..N-1, so position = id),
+NaN where a target was not perceived or not tracked at that decision. Older bags (scenes as
+``sensor_msgs/JointState`` with the label in ``header.frame_id``, μ in the start event, a
+belief without ``"target_ids"``) read too, targets by position.
 
 Topic names and message layouts are the stack's (docs/runtime.md); they are repeated here
 because this library never imports the ROS glue (a test checks they agree).
@@ -11,7 +19,7 @@ from __future__ import annotations
 
 import itertools
 import json
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -23,9 +31,11 @@ from .reader import inspect, iter_messages
 
 EPISODE_TOPIC = "/sim/episode"
 SCENE_TOPIC = "/sim/scene"
+GROUND_TRUTH_TOPIC = "/sim/ground_truth"
 DECISION_TOPIC = "/planner/decision"
 COMMAND_TOPIC = "/planner/command"
-EPISODE_TOPICS = (EPISODE_TOPIC, SCENE_TOPIC, DECISION_TOPIC, COMMAND_TOPIC)
+EPISODE_TOPICS = (EPISODE_TOPIC, SCENE_TOPIC, GROUND_TRUTH_TOPIC, DECISION_TOPIC, COMMAND_TOPIC)
+NAN = float("nan")
 
 
 @dataclass(frozen=True)
@@ -34,8 +44,8 @@ class SceneSample:
     t_s: float                      # sim time of the scene (header.stamp)
     ego_s_m: float                  # arc length along the ego's path
     ego_v_mps: float
-    target_d_m: tuple[float, ...]   # distance before the conflict point
-    target_v_mps: tuple[float, ...]
+    target_d_m: tuple[float, ...]   # distance before the conflict point, per target id
+    target_v_mps: tuple[float, ...]  # speed, per target id (NaN: not perceived)
 
 
 @dataclass(frozen=True)
@@ -44,10 +54,20 @@ class DecisionRecord:
     t_s: float
     chosen: str
     source: str
-    belief: tuple[float, ...]           # p(aggressive) per target
+    belief: tuple[float, ...]           # p(aggressive) per target id (NaN: not tracked)
     collision_rate: dict[str, float]    # per policy name
     compute_ms: float | None
     accel_mps2: float | None
+
+
+@dataclass(frozen=True)
+class GroundTruthSample:
+    """The episode's hidden truth (``/sim/ground_truth``) at its first recorded decision."""
+
+    decision: int
+    seed: int
+    behaviour: Mapping[int, int]            # by target id: 0 cooperative, 1 aggressive
+    desired_speed_mps: Mapping[int, float]  # by target id
 
 
 @dataclass
@@ -58,18 +78,33 @@ class EpisodeTrace:
     scenes: list[SceneSample] = field(default_factory=list)
     decisions: list[DecisionRecord] = field(default_factory=list)
     files: list[Path] = field(default_factory=list)
+    truth: GroundTruthSample | None = None
+    target_ids: tuple[int, ...] = ()        # the order of every per-target tuple
 
     @property
     def seed(self) -> int | None:
         for ev in (self.start, self.end):
             if ev and isinstance(ev.get("seed"), int):
                 return int(ev["seed"])
-        return None
+        return self.truth.seed if self.truth is not None else None
 
     @property
     def mu(self) -> list[int] | None:
+        """The true behaviour of each target (1 aggressive), in ``target_ids`` order: from the
+        ground truth, else (older bags) the start event's ``"mu"``."""
+        if self.truth is not None:
+            if all(i in self.truth.behaviour for i in self.target_ids):
+                return [int(self.truth.behaviour[i]) for i in self.target_ids]
+            return None
         mu = (self.start or {}).get("mu")
         return [int(x) for x in mu] if isinstance(mu, list) else None
+
+    @property
+    def desired_speed_mps(self) -> tuple[float, ...] | None:
+        """Each target's true desired speed, in ``target_ids`` order (from the ground truth)."""
+        if self.truth is None:
+            return None
+        return tuple(float(self.truth.desired_speed_mps.get(i, NAN)) for i in self.target_ids)
 
     @property
     def outcome(self) -> str:
@@ -128,16 +163,114 @@ def _json(obj: Any) -> dict[str, Any] | None:
     return value if isinstance(value, dict) else None
 
 
+def _stamp_s(msg: Any) -> float:
+    return float(msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9)
+
+
+@dataclass
+class _Raw:
+    """An episode's per-target data before its target ids are all known: by id."""
+
+    scenes: list[tuple[SceneSample, dict[int, tuple[float, float]]]] = field(
+        default_factory=list)
+    decisions: list[tuple[DecisionRecord, dict[int, float]]] = field(default_factory=list)
+    truths: list[GroundTruthSample] = field(default_factory=list)
+
+
+def _scene(msg: Any) -> tuple[int, SceneSample, dict[int, tuple[float, float]]] | None:
+    """(episode, sample without targets, {id: (distance, speed)}) of a /sim/scene message:
+    contingency_msgs/PerceivedScene, or sensor_msgs/JointState as older bags have it."""
+    if hasattr(msg, "position"):            # JointState: ego, then targets, by position
+        label = parse_label(msg.header.frame_id)
+        pos, vel = _floats(msg.position), _floats(msg.velocity)
+        if label is None or label[1] is None or not pos or len(pos) != len(vel):
+            return None
+        return label[0], SceneSample(label[1], _stamp_s(msg), pos[0], vel[0], (), ()), {
+            i: (d, v) for i, (d, v) in enumerate(zip(pos[1:], vel[1:], strict=True))}
+    try:
+        targets = {int(t.id): (float(t.distance_m), float(t.speed_mps)) for t in msg.targets}
+        return int(msg.episode), SceneSample(
+            int(msg.decision), _stamp_s(msg), float(msg.ego_progress_m),
+            float(msg.ego_speed_mps), (), ()), targets
+    except (AttributeError, TypeError, ValueError):
+        return None
+
+
+def _truth(msg: Any) -> tuple[int, GroundTruthSample] | None:
+    try:
+        return int(msg.episode), GroundTruthSample(
+            decision=int(msg.decision), seed=int(msg.seed),
+            behaviour={int(t.id): int(t.behaviour) for t in msg.targets},
+            desired_speed_mps={int(t.id): float(t.desired_speed_mps) for t in msg.targets})
+    except (AttributeError, TypeError, ValueError):
+        return None
+
+
+def _decision(d: dict[str, Any]) -> tuple[int, DecisionRecord, dict[int, float]] | None:
+    label = parse_label(str(d.get("label", "")))
+    if label is None or label[1] is None:
+        return None
+    rates = {str(p.get("name")): float(p.get("collision_rate", NAN))
+             for p in d.get("policies", []) if isinstance(p, dict)}
+    compute = d.get("compute_time_ms", d.get("compute_ms"))
+    accel = d.get("accel_mps2")
+    belief = _floats(d.get("belief", []))
+    ids = d.get("target_ids")
+    if not (isinstance(ids, list) and len(ids) == len(belief)
+            and all(isinstance(i, int) and not isinstance(i, bool) for i in ids)):
+        ids = list(range(len(belief)))      # older bags: the belief is per target, in order
+    return label[0], DecisionRecord(
+        decision=label[1], t_s=float(d.get("stamp_s", NAN)),
+        chosen=str(d.get("chosen", "?")), source=str(d.get("source", "?")), belief=(),
+        collision_rate=rates,
+        compute_ms=float(compute) if isinstance(compute, (int, float)) else None,
+        accel_mps2=float(accel) if isinstance(accel, (int, float)) else None,
+    ), dict(zip(ids, belief, strict=True))
+
+
+def _finish(tr: EpisodeTrace, raw: _Raw) -> None:
+    """Target ids, the ground truth of the episode, and every per-target tuple by id."""
+    if raw.truths:
+        tr.truth = min(raw.truths, key=lambda t: t.decision)
+    ids = set(tr.truth.behaviour) if tr.truth is not None else set()
+    for _, targets in raw.scenes:
+        ids.update(targets)
+    for _, belief in raw.decisions:
+        ids.update(belief)
+    tr.target_ids = tuple(sorted(ids))
+    scenes = {}
+    for sc, targets in raw.scenes:
+        scenes[sc.decision] = SceneSample(
+            sc.decision, sc.t_s, sc.ego_s_m, sc.ego_v_mps,
+            target_d_m=tuple(targets.get(i, (NAN, NAN))[0] for i in tr.target_ids),
+            target_v_mps=tuple(targets.get(i, (NAN, NAN))[1] for i in tr.target_ids))
+    tr.scenes = [scenes[k] for k in sorted(scenes)]
+    decisions = {}
+    for rec, belief in raw.decisions:
+        decisions[rec.decision] = DecisionRecord(
+            rec.decision, rec.t_s, rec.chosen, rec.source,
+            tuple(belief.get(i, NAN) for i in tr.target_ids), rec.collision_rate,
+            rec.compute_ms, rec.accel_mps2)
+    tr.decisions = [decisions[k] for k in sorted(decisions)]
+
+
 def load_episodes(paths: Sequence[str | Path], *, allow_truncated: bool = False,
                   ) -> list[EpisodeTrace]:
-    """Every episode found in the files, merged across files, by episode index."""
-    episodes: dict[int, EpisodeTrace] = {}
+    """Every episode found in the files, merged across files, by episode index.
 
-    def trace(k: int, path: Path) -> EpisodeTrace:
+    A ground truth goes to the episode its ``episode`` field names, and only to an episode
+    with other messages in the files: the latched ``/sim/ground_truth`` a file may hold from
+    the episode before it (a recorder's repeat, or a late joiner's history) neither makes an
+    episode of its own nor stands for the next one's truth."""
+    episodes: dict[int, EpisodeTrace] = {}
+    raws: dict[int, _Raw] = {}
+    truths: dict[int, list[GroundTruthSample]] = {}
+
+    def trace(k: int, path: Path) -> tuple[EpisodeTrace, _Raw]:
         tr = episodes.setdefault(k, EpisodeTrace(k))
         if path not in tr.files:
             tr.files.append(path)
-        return tr
+        return tr, raws.setdefault(k, _Raw())
 
     for path in map(Path, paths):
         info = inspect(path)
@@ -151,44 +284,27 @@ def load_episodes(paths: Sequence[str | Path], *, allow_truncated: bool = False,
                 ev = _json(msg)
                 if ev is None or not isinstance(ev.get("episode"), int):
                     continue
-                tr = trace(int(ev["episode"]), path)
+                tr, _ = trace(int(ev["episode"]), path)
                 if ev.get("event") == "start":
                     tr.start = ev
                 elif ev.get("event") == "end":
                     tr.end = ev
             elif raw.topic == SCENE_TOPIC:
-                label = parse_label(msg.header.frame_id)
-                if label is None or label[1] is None:
-                    continue
-                pos, vel = _floats(msg.position), _floats(msg.velocity)
-                if not pos or len(pos) != len(vel):
-                    continue
-                trace(label[0], path).scenes.append(SceneSample(
-                    decision=label[1],
-                    t_s=msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9,
-                    ego_s_m=pos[0], ego_v_mps=vel[0], target_d_m=pos[1:],
-                    target_v_mps=vel[1:]))
+                sc = _scene(msg)
+                if sc is not None:
+                    trace(sc[0], path)[1].scenes.append((sc[1], sc[2]))
+            elif raw.topic == GROUND_TRUTH_TOPIC:
+                gt = _truth(msg)
+                if gt is not None:
+                    truths.setdefault(gt[0], []).append(gt[1])
             elif raw.topic == DECISION_TOPIC:
                 d = _json(msg)
-                if d is None:
-                    continue
-                label = parse_label(str(d.get("label", "")))
-                if label is None or label[1] is None:
-                    continue
-                rates = {str(p.get("name")): float(p.get("collision_rate", float("nan")))
-                         for p in d.get("policies", []) if isinstance(p, dict)}
-                compute = d.get("compute_time_ms", d.get("compute_ms"))
-                accel = d.get("accel_mps2")
-                trace(label[0], path).decisions.append(DecisionRecord(
-                    decision=label[1], t_s=float(d.get("stamp_s", float("nan"))),
-                    chosen=str(d.get("chosen", "?")), source=str(d.get("source", "?")),
-                    belief=_floats(d.get("belief", [])), collision_rate=rates,
-                    compute_ms=float(compute) if isinstance(compute, (int, float)) else None,
-                    accel_mps2=float(accel) if isinstance(accel, (int, float)) else None))
-    for tr in episodes.values():
-        tr.scenes = sorted({s.decision: s for s in tr.scenes}.values(), key=lambda s: s.decision)
-        tr.decisions = sorted({d.decision: d for d in tr.decisions}.values(),
-                              key=lambda d: d.decision)
+                rec = _decision(d) if d is not None else None
+                if rec is not None:
+                    trace(rec[0], path)[1].decisions.append((rec[1], rec[2]))
+    for k, tr in episodes.items():
+        raws[k].truths = truths.get(k, [])
+        _finish(tr, raws[k])
     return [episodes[k] for k in sorted(episodes)]
 
 
@@ -212,6 +328,11 @@ def format_summary(tr: EpisodeTrace, decisions: bool = True) -> list[str]:
     lines = [f"episode {tr.episode}  seed {tr.seed if tr.seed is not None else '?'}  "
              f"{tr.outcome} after {steps} decisions, score {score}",
              f"  true mu  {_mu_text(tr.mu)}"]
+    v0 = tr.desired_speed_mps
+    if v0:
+        lines.append(f"  desired  {' '.join(f'{v:.1f}' for v in v0)} m/s (per target)")
+    if tr.target_ids and tr.target_ids != tuple(range(len(tr.target_ids))):
+        lines.append(f"  targets  ids {' '.join(map(str, tr.target_ids))}")
     if tr.files:
         lines.append(f"  files    {', '.join(p.name for p in tr.files)}")
     runs = tr.chosen_runs()

@@ -1,8 +1,9 @@
 """One episode as a picture: speeds, the targets' approach to the conflict point, the belief
 p(aggressive) per target and the planner's choice, against sim time, with the end of the
 episode (the collision instant, leaving the intersection, or the time-out) marked on every
-panel. Targets keep one colour throughout; solid lines are aggressive targets, dashed ones
-cooperative (the truth, which the planner does not see)."""
+panel. Targets keep one colour throughout (by track id); solid lines are aggressive targets,
+dashed ones cooperative (the truth, which the planner does not see); a target's lines break
+where the sensors did not report it or the planner did not track it."""
 
 from __future__ import annotations
 
@@ -25,7 +26,9 @@ def plot_episode(tr: EpisodeTrace, out: str | Path, dpi: int = 110) -> Path:
 
     t0 = tr.start_time_s if tr.start_time_s is not None else (
         tr.scenes[0].t_s if tr.scenes else 0.0)
-    n_targets = max((len(s.target_v_mps) for s in tr.scenes), default=0)
+    n_targets = max([len(tr.target_ids), *(len(s.target_v_mps) for s in tr.scenes),
+                     *(len(d.belief) for d in tr.decisions)])
+    ids = [tr.target_ids[i] if i < len(tr.target_ids) else i for i in range(n_targets)]
     mu = tr.mu or []
     cmap = plt.get_cmap("tab10" if n_targets <= 10 else "tab20")
     colours = [cmap(i % cmap.N) for i in range(n_targets)]
@@ -49,7 +52,7 @@ def plot_episode(tr: EpisodeTrace, out: str | Path, dpi: int = 110) -> Path:
     for i in range(n_targets):
         ax_v.plot(ts, [s.target_v_mps[i] if i < len(s.target_v_mps) else math.nan
                        for s in tr.scenes], style(i), color=colours[i], lw=1.2,
-                  label=f"target {i} ({'A' if i < len(mu) and mu[i] else 'c'})")
+                  label=f"target {ids[i]} ({'A' if i < len(mu) and mu[i] else 'c'})")
     ax_v.plot(ts, [s.ego_v_mps for s in tr.scenes], color="black", lw=2.6, label="ego")
     ax_v.set_ylabel("speed [m/s]")
     ax_v.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, frameon=False)

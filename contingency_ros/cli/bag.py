@@ -18,10 +18,11 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import signal
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from pathlib import Path
 from types import FrameType
 from typing import TYPE_CHECKING
@@ -111,12 +112,17 @@ def cmd_summary(args: argparse.Namespace) -> int:
             print()
         print("\n".join(format_summary(tr, decisions=not args.brief)))
     if args.json:
+        def finite(values: Iterable[float] | None) -> list[float | None] | None:
+            return None if values is None else [v if math.isfinite(v) else None for v in values]
+
         Path(args.json).write_text(json.dumps([{
             "episode": tr.episode, "seed": tr.seed, "mu": tr.mu, "outcome": tr.outcome,
             "score": tr.score, "steps": tr.steps, "files": [str(p) for p in tr.files],
+            "target_ids": list(tr.target_ids),
+            "desired_speed_mps": finite(tr.desired_speed_mps),
             "chosen": [d.chosen for d in tr.decisions],
             "chosen_runs": [list(r) for r in tr.chosen_runs()],
-            "belief": [list(d.belief) for d in tr.decisions],
+            "belief": [finite(d.belief) for d in tr.decisions],   # by target id; null: untracked
         } for tr in eps], indent=1) + "\n")
     return 0
 

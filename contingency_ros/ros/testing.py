@@ -7,7 +7,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import rclpy
 from rcl_interfaces.msg import SetParametersResult
@@ -21,17 +21,22 @@ from .monitor import StackMonitor
 from .processes import NodeProcess, node_environment, node_process, stop_processes
 from .runtime_env import prepare_environment
 
+if TYPE_CHECKING:
+    from ..scenario import Scenario
 
-def write_checkpoints(directory: Path, policies: Iterable[tuple[str, str, int]]) -> Path:
-    """Random-weight checkpoints ``<directory>/<name>`` for (name, role, seed) of the packaged
-    scenario: the stack's behaviour does not depend on the weights being trained."""
+
+def write_checkpoints(directory: Path, policies: Iterable[tuple[str, str, int]],
+                      scenario: Scenario | None = None) -> Path:
+    """Random-weight checkpoints ``<directory>/<name>`` for (name, role, seed) of ``scenario``
+    (default: the packaged one; the checkpoints carry its digest): the stack's behaviour does
+    not depend on the weights being trained."""
     import torch
 
     from ..checkpoint import save_policy
     from ..qnetwork import QNetwork
     from ..scenario import load_scenario
 
-    sc = load_scenario()
+    sc = load_scenario() if scenario is None else scenario
     for name, role, seed in policies:
         torch.manual_seed(seed)
         net = QNetwork(sc.observation.size, len(sc.ego.accelerations_mps2))

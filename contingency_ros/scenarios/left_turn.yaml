@@ -76,3 +76,5 @@ planner:
   horizon_decisions: 20                  # rollouts end at episode end or after 10 s
   break_ties_by_progress: true           # equally safe policies: the one that clears the zone
                                          # soonest (false: the first, pi*, as Algorithm 2 reads)
+  uncertainty_margin_sigmas: 1.0         # rollouts widen collision intervals by this many sigma
+                                         # of the estimate's position error (0: none)
