@@ -3,8 +3,8 @@
 ``<name>.safetensors`` holds only tensors (no pickled objects). ``<name>.json`` holds the role,
 the observation layout and action set the network was trained with, the network shape, the
 scenario digest (``Scenario.policy_digest``: the sections training reads), the training
-configuration, the seed, and the SHA-256 of the weights. Loading verifies all of it against the scenario in use and refuses a mismatch with a message that says
-what differs.
+configuration, the seed, and the SHA-256 of the weights. Loading verifies all of it against
+the scenario in use and refuses a mismatch with a message that says what differs.
 
 Loading needs numpy and safetensors only, not torch (a policy node starts without paying for
 it). Only ``save_policy`` (given training's torch network) and ``PolicyCheckpoint.network``
