@@ -86,8 +86,9 @@ class SimNode(Node):
 
         self.pub_clock = self.create_publisher(Clock, topics.CLOCK, qos.CLOCK)
         self.pub_scene = self.create_publisher(PerceivedScene, topics.SCENE, qos.STATE)
-        self.pub_truth = self.create_publisher(GroundTruth, topics.GROUND_TRUTH,
-                                               qos.GROUND_TRUTH)
+        self.pub_truth = (self.create_publisher(GroundTruth, topics.GROUND_TRUTH,
+                                                qos.GROUND_TRUTH)
+                          if self.publish_ground_truth else None)
         self.pub_obs = self.create_publisher(Float32MultiArray, topics.OBSERVATION, qos.STATE)
         self.pub_odom = self.create_publisher(Odometry, topics.EGO_ODOM, qos.STATE)
         self.pub_markers = self.create_publisher(MarkerArray, topics.MARKERS, qos.MARKERS)
@@ -227,7 +228,7 @@ class SimNode(Node):
         # path of lockstep); /clock follows at once, stamped with the same time.
         self.pub_scene.publish(self.codec.message(scene, self.sim_ns))
         self.pub_obs.publish(observation_msg(self.perception.observation(scene)[0], self.label))
-        if self.publish_ground_truth:
+        if self.pub_truth is not None:
             self.pub_truth.publish(ground_truth_msg(self.state, self.seed, self.episode,
                                                     scene.target_id, self.sim_ns))
         self._publish_clock()

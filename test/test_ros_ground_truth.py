@@ -183,12 +183,12 @@ def test_each_run_had_the_ground_truth_it_was_meant_to(runs: dict[str, Run]) -> 
                if k < EPISODES), truth.mu
     # With ground_truth false the sim still advertises the topic but publishes nothing on it
     # (the "none" run's monitor received no message at all).
-    assert garbage.truth_publishers <= {"test_probe", "sim_node"}
+    assert garbage.truth_publishers == {"test_probe"}
     assert "test_probe" in garbage.truth_publishers
     assert garbage.flooded >= 100, garbage.flooded
     # The flood reached the run's own episodes at the monitor (a subscriber that does read it).
     assert any(garbage.mu.get(k) is not None for k in range(EPISODES))
-    assert none.truth_publishers <= {"sim_node"}
+    assert none.truth_publishers == set()
     assert all(mu is None for mu in none.mu.values()), none.mu
 
 
