@@ -16,6 +16,28 @@ import numpy as np
 from .dynamics import advance_env
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _step_hypotheses(
+    ego_s: float, ego_v: float, ego_accel: float, x: np.ndarray, v0: np.ndarray,
+    hyp: np.ndarray,                          # [n] hypothesis index k = b * G + g per track
+    es: np.ndarray, ev: np.ndarray, d_row: np.ndarray, v_row: np.ndarray,
+    v0_row: np.ndarray, b_row: np.ndarray, acc: np.ndarray, sensitive: np.ndarray,
+    table_lo: np.ndarray, table_hi: np.ndarray, params: np.ndarray,
+) -> None:
+    """One decision of the tracks from their estimates, track j under hypothesis ``hyp[j]``;
+    the result is left in ``d_row``, ``v_row`` (scratch rows of one environment)."""
+    g = v0.shape[1]
+    es[0] = ego_s
+    ev[0] = ego_v
+    for j in range(x.shape[0]):
+        d_row[0, j] = x[j, 0]
+        v_row[0, j] = x[j, 1]
+        v0_row[0, j] = v0[j, hyp[j] % g]
+        b_row[0, j] = hyp[j] // g
+    advance_env(0, es, ev, d_row, v_row, v0_row, b_row, ego_accel, table_lo, table_hi,
+                params, acc, sensitive)
+
+
 @numba.njit(cache=True, nogil=True)
 def predict_hypotheses(
     ego_s: float, ego_v: float, ego_accel: float,
@@ -41,19 +63,14 @@ def predict_hypotheses(
     b_row = np.empty((1, n), dtype=np.int8)
     acc = np.empty(n)
     sensitive = np.empty(n, dtype=np.bool_)
+    hyp = np.empty(n, dtype=np.int64)
     best = np.zeros(n, dtype=np.int64)
     best_score = np.full(n, -np.inf)
     for k in range(h):
         b, gi = k // g, k % g
-        es[0] = ego_s
-        ev[0] = ego_v
-        for i in range(n):
-            d_row[0, i] = x[i, 0]
-            v_row[0, i] = x[i, 1]
-            v0_row[0, i] = v0[i, gi]
-            b_row[0, i] = b
-        advance_env(0, es, ev, d_row, v_row, v0_row, b_row, ego_accel, table_lo, table_hi,
-                    params, acc, sensitive)
+        hyp[:] = k
+        _step_hypotheses(ego_s, ego_v, ego_accel, x, v0, hyp, es, ev, d_row, v_row, v0_row,
+                         b_row, acc, sensitive, table_lo, table_hi, params)
         for i in range(n):
             score = math.log(max(w[i, b, gi], 1e-300))
             if not math.isnan(z[i, 0]):
@@ -66,21 +83,12 @@ def predict_hypotheses(
                 best[i] = k
     for i in range(n):
         for k in range(h):
-            b, gi = k // g, k % g
-            es[0] = ego_s
-            ev[0] = ego_v
-            for j in range(n):
-                d_row[0, j] = x[j, 0]
-                v_row[0, j] = x[j, 1]
-                kj = best[j]
-                v0_row[0, j] = v0[j, kj % g]
-                b_row[0, j] = kj // g
-            v0_row[0, i] = v0[i, gi]
-            b_row[0, i] = b
-            advance_env(0, es, ev, d_row, v_row, v0_row, b_row, ego_accel, table_lo, table_hi,
-                        params, acc, sensitive)
-            pred[i, b, gi, 0] = d_row[0, i]
-            pred[i, b, gi, 1] = v_row[0, i]
+            hyp[:] = best
+            hyp[i] = k
+            _step_hypotheses(ego_s, ego_v, ego_accel, x, v0, hyp, es, ev, d_row, v_row, v0_row,
+                             b_row, acc, sensitive, table_lo, table_hi, params)
+            pred[i, k // g, k % g, 0] = d_row[0, i]
+            pred[i, k // g, k % g, 1] = v_row[0, i]
 
 
 @numba.njit(cache=True, nogil=True)

@@ -29,13 +29,17 @@ def make_state(ego_s: float, ego_v: float, d: Sequence[float], behaviour: Sequen
     )
 
 
-def load_script(name: str) -> ModuleType:
-    """``scripts/<name>.py`` imported as a module (registered in ``sys.modules``, which its
-    dataclasses need)."""
-    path = Path(__file__).resolve().parent.parent / "scripts" / f"{name}.py"
+def load_module(path: Path, name: str) -> ModuleType:
+    """The Python file ``path`` imported as module ``name`` (registered in ``sys.modules``,
+    which dataclasses need)."""
     spec = importlib.util.spec_from_file_location(name, path)
     assert spec is not None and spec.loader is not None
     module = importlib.util.module_from_spec(spec)
     sys.modules[name] = module
     spec.loader.exec_module(module)
     return module
+
+
+def load_script(name: str) -> ModuleType:
+    """``scripts/<name>.py`` imported as a module."""
+    return load_module(Path(__file__).resolve().parent.parent / "scripts" / f"{name}.py", name)

@@ -7,9 +7,7 @@ from __future__ import annotations
 
 import ast
 import hashlib
-import importlib.util
 import re
-import sys
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from types import ModuleType
@@ -18,6 +16,7 @@ from typing import Any
 import numba
 import numpy as np
 import pytest
+from builders import load_module
 from numpy.typing import NDArray
 
 from contingency_ros import dynamics, rollouts, scripted
@@ -128,12 +127,7 @@ def reordered_dynamics(tmp_path: Path, orders: Mapping[str, Sequence[str]],
     module_name = f"reordered_dynamics_{tmp_path.name}"
     path = tmp_path / f"{module_name}.py"
     path.write_text(text)
-    spec = importlib.util.spec_from_file_location(module_name, path)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[module_name] = module
-    spec.loader.exec_module(module)
-    return module
+    return load_module(path, module_name)
 
 
 def distinct_values(names: tuple[str, ...], packed: NDArray[np.float64]) -> dict[str, float]:

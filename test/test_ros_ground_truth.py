@@ -181,10 +181,8 @@ def test_each_run_had_the_ground_truth_it_was_meant_to(runs: dict[str, Run]) -> 
     assert truth.truth_publishers == {"sim_node"}
     assert all(mu is not None and len(mu) == count for k, mu in truth.mu.items()
                if k < EPISODES), truth.mu
-    # With ground_truth false the sim still advertises the topic but publishes nothing on it
-    # (the "none" run's monitor received no message at all).
+    # With ground_truth false the sim has no publisher there at all.
     assert garbage.truth_publishers == {"test_probe"}
-    assert "test_probe" in garbage.truth_publishers
     assert garbage.flooded >= 100, garbage.flooded
     # The flood reached the run's own episodes at the monitor (a subscriber that does read it).
     assert any(garbage.mu.get(k) is not None for k in range(EPISODES))
