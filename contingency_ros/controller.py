@@ -64,8 +64,12 @@ class HierarchicalController:
         pols = self.policies if policies is None else list(policies)
         estimate = self.estimator.update(scene, truth)
         # The privileged ablation is the planner without the boundary: no margin either.
-        std = (None, None) if self.privileged else (estimate.d_std_m, estimate.v_std_mps)
-        decision = self.planner.decide(estimate.state, estimate.belief, pols, self.rng, *std)
+        if self.privileged:
+            decision = self.planner.decide(estimate.state, estimate.belief, pols, self.rng)
+        else:
+            decision = self.planner.decide(
+                estimate.state, estimate.belief, pols, self.rng, estimate.d_std_m,
+                (estimate.d_by_behaviour_m, estimate.v_by_behaviour_mps))
         observation = self.sim.observation(estimate.state)
         action = int(pols[decision.chosen](observation)[0])
         return ControlStep(action, decision.chosen, decision, estimate, observation)

@@ -123,6 +123,8 @@ def advance_env(
     table_lo: np.ndarray, table_hi: np.ndarray, params: np.ndarray,
     acc: np.ndarray,                                  # [N] scratch
     sensitive: np.ndarray,                            # [N] bool out
+    margin: np.ndarray,                               # [N] m added to both ends of target i's
+                                                      # collision interval (0: the true one)
 ) -> bool:
     """One decision (``substeps`` physics sub-steps) of environment ``b``, in place; a collided
     environment is frozen at the collision instant. Returns whether the ego collided.
@@ -202,7 +204,7 @@ def advance_env(
             d_new = tgt_d[b, i] - 0.5 * (v + v_new) * dt
             tgt_d[b, i] = d_new
             tgt_v[b, i] = v_new
-            if d_new >= lo and d_new <= hi:
+            if d_new >= lo - margin[i] and d_new <= hi + margin[i]:
                 hit = True
         if hit:
             return True
@@ -229,6 +231,7 @@ def step_kernel(
         params[P_REWARD_STEP])
     n_env, n_tgt = tgt_d.shape
     acc = np.empty(n_tgt)
+    no_margin = np.zeros(n_tgt)
     sensitive = np.empty(n_tgt, dtype=np.bool_)
     for b in range(n_env):
         collided_out[b] = False
@@ -238,7 +241,8 @@ def step_kernel(
         if not active[b]:
             continue
         collided_out[b] = advance_env(b, ego_s, ego_v, tgt_d, tgt_v, tgt_v_desired, behaviour,
-                                      ego_accel[b], table_lo, table_hi, params, acc, sensitive)
+                                      ego_accel[b], table_lo, table_hi, params, acc, sensitive,
+                                      no_margin)
         # Episode bookkeeping: reward -5 on collision (terminal), -0.1 otherwise; success once
         # the ego reaches the goal; truncation at the episode limit if neither happened.
         decision_index[b] += 1

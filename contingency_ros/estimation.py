@@ -43,7 +43,6 @@ filter — the planner as it was before the perception boundary existed.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from statistics import NormalDist
 
 import numpy as np
 from numpy.typing import NDArray
@@ -64,8 +63,10 @@ class SceneEstimate:
     state: SimState                 # [1, n]: estimated d, v, desired speeds; behaviour unset
     belief: Belief                  # over the same n targets
     target_id: NDArray[np.int64]    # [n] track ids
-    d_std_m: FloatArray             # [n] posterior standard deviations
+    d_std_m: FloatArray             # [n] posterior standard deviations given the behaviour
     v_std_mps: FloatArray           # [n]
+    d_by_behaviour_m: FloatArray    # [n, 2] the estimate of d given b = 0, 1
+    v_by_behaviour_mps: FloatArray  # [n, 2]
 
 
 @dataclass
@@ -73,11 +74,39 @@ class _Tracks:
     """Per-track arrays, in lane order (nearest to the conflict point first)."""
 
     ids: NDArray[np.int64]          # [n]
-    x: FloatArray                   # [n, 2] (d, v) estimate
-    cov: FloatArray                 # [n, 2, 2]
+    x: FloatArray                   # [n, 2, G, 2] (d, v) estimate under each hypothesis (b, g)
+    cov: FloatArray                 # [n, 2, G, 2, 2]
     v0: FloatArray                  # [n, G] desired-speed hypotheses
     w: FloatArray                   # [n, 2, G] joint posterior over (b, v0)
     support: NDArray[np.bool_]      # [n, 2] consistency filter's sets (update = consistency)
+
+    def take(self, index: NDArray[np.int64]) -> _Tracks:
+        return _Tracks(self.ids[index], self.x[index], self.cov[index], self.v0[index],
+                       self.w[index], self.support[index])
+
+    def mean(self) -> tuple[FloatArray, FloatArray]:
+        """The mixture over hypotheses: (d, v) [n, 2] and its covariance [n, 2, 2]. As an
+        offset from the first hypothesis, so that equal hypotheses give their value exactly."""
+        base = self.x[:, 0, 0, :]                                                   # [n, 2]
+        dev0 = self.x - base[:, None, None, :]
+        mean = base + np.einsum("nbg,nbgi->ni", self.w, dev0)
+        dev = self.x - mean[:, None, None, :]
+        cov = np.einsum("nbg,nbgij->nij", self.w, self.cov) + np.einsum(
+            "nbg,nbgi,nbgj->nij", self.w, dev, dev)
+        return mean, cov
+
+    def by_behaviour(self) -> tuple[FloatArray, FloatArray]:
+        """(d, v) given each behaviour [n, 2, 2] (track, b, component), and the variances
+        within a behaviour averaged over the belief [n, 2]: what is uncertain once b is
+        sampled (b itself the planner samples)."""
+        p_b = np.maximum(self.w.sum(axis=2), 1e-300)                                # [n, 2]
+        w_b = self.w / p_b[:, :, None]                                              # [n, 2, G]
+        base = self.x[:, :, 0, :]                                                   # [n, 2, 2]
+        mean = base + np.einsum("nbg,nbgi->nbi", w_b, self.x - base[:, :, None, :])
+        dev = self.x - mean[:, :, None, :]
+        var = (np.einsum("nbg,nbgii->nbi", w_b, self.cov)
+               + np.einsum("nbg,nbgi->nbi", w_b, dev * dev))                        # [n, 2, 2]
+        return mean, np.einsum("nb,nbi->ni", self.w.sum(axis=2), var)
 
 
 class SceneEstimator:
@@ -110,39 +139,39 @@ class SceneEstimator:
         self._previous = None
 
     # ------------------------------------------------------------------------- priors
-    def _v0_hypotheses(self, v_obs: FloatArray, v_var: FloatArray, at_spawn: bool) -> FloatArray:
-        """[n, G] quantile mid-points of each new track's desired-speed prior."""
-        q = (np.arange(self.g) + 0.5) / self.g
-        lo, hi = self.v0_min, self.v0_max
-        out = np.empty((v_obs.size, self.g))
-        for i, (v, var) in enumerate(zip(v_obs.tolist(), v_var.tolist(), strict=True)):
-            if not at_spawn:
-                out[i] = lo + q * (hi - lo)
-            elif var <= 0.0:
-                out[i] = min(max(v, lo), hi)
-            else:
-                nd = NormalDist(v, var ** 0.5)
-                c_lo, c_hi = nd.cdf(lo), nd.cdf(hi)
-                if c_hi - c_lo < 1e-9:          # the reading is far outside the range
-                    out[i] = min(max(v, lo), hi)
-                else:
-                    out[i] = [min(max(nd.inv_cdf(c_lo + x * (c_hi - c_lo)), lo), hi)
-                              for x in q.tolist()]
-        return out
-
     def _new_tracks(self, scene: PerceivedScene, index: NDArray[np.int64],
                     truth: SimState | None) -> _Tracks:
-        n = index.size
-        x = np.stack([scene.target_d_m[index], scene.target_v_mps[index]], axis=1)
-        cov = np.zeros((n, 2, 2))
-        cov[:, 0, 0] = scene.target_d_var_m2[index]
-        cov[:, 1, 1] = scene.target_v_var_m2ps2[index]
+        """Tracks of targets seen for the first time. Their desired-speed hypotheses are the
+        quantile mid-points of the scenario's uniform prior; a target read at decision 0 has
+        just spawned cruising at its desired speed, so under hypothesis v0_g its speed *is*
+        v0_g (the reading weighs the hypotheses), and an exact reading is every hypothesis."""
+        n, g = index.size, self.g
         ids = scene.target_id[index]
+        d, v = scene.target_d_m[index], scene.target_v_mps[index]
+        d_var, v_var = scene.target_d_var_m2[index], scene.target_v_var_m2ps2[index]
+        lo, hi = self.v0_min, self.v0_max
+        grid = lo + (np.arange(g) + 0.5) / g * (hi - lo)                            # [G]
+        at_spawn = scene.decision == 0
         if truth is not None:
             v0 = truth.target_desired_v_mps[0, ids][:, None].copy()
         else:
-            v0 = self._v0_hypotheses(x[:, 1], cov[:, 1, 1], scene.decision == 0)
-        w = np.full((n, 2, self.g), 0.5 / self.g)
+            exact = at_spawn & (v_var == 0.0)
+            v0 = np.where(exact[:, None], np.clip(v, lo, hi)[:, None], grid[None, :])
+        x = np.empty((n, 2, g, 2))
+        x[..., 0] = d[:, None, None]
+        x[..., 1] = v[:, None, None]
+        cov = np.zeros((n, 2, g, 2, 2))
+        cov[..., 0, 0] = d_var[:, None, None]
+        cov[..., 1, 1] = v_var[:, None, None]
+        w = np.full((n, 2, g), 0.5 / g)
+        if at_spawn and truth is None:
+            noisy = v_var > 0.0
+            x[noisy, :, :, 1] = v0[noisy][:, None, :]
+            cov[noisy, :, :, 1, 1] = 0.0
+            # The first reading's likelihood under each hypothesis.
+            err = (v[noisy, None] - v0[noisy]) ** 2 / v_var[noisy, None]            # [k, G]
+            lw = np.exp(-0.5 * (err - err.min(axis=1, keepdims=True)))
+            w[noisy] = 0.5 * (lw / lw.sum(axis=1, keepdims=True))[:, None, :]
         return _Tracks(ids.copy(), x, cov, v0, w, np.ones((n, 2), dtype=bool))
 
     # ------------------------------------------------------------------------- update
@@ -170,9 +199,8 @@ class SceneEstimator:
         else:
             assert prev is not None and tracks is not None
             tracks = self._advance(prev, tracks, scene, self.applied_action(scene), truth)
-        order = np.argsort(tracks.x[:, 0], kind="stable")
-        tracks = _Tracks(tracks.ids[order], tracks.x[order], tracks.cov[order],
-                         tracks.v0[order], tracks.w[order], tracks.support[order])
+        order = np.argsort(tracks.mean()[0][:, 0], kind="stable")
+        tracks = tracks.take(order)
         self._tracks, self._previous = tracks, scene
         return self._estimate(scene, tracks)
 
@@ -204,14 +232,15 @@ class SceneEstimator:
             sim = self.sim
             predict_hypotheses(
                 prev.ego_s_m, prev.ego_v_mps, float(sim.accelerations_mps2[action]), tracks.x,
-                np.diagonal(tracks.cov, axis1=1, axis2=2).copy(), tracks.v0, tracks.w, z_all,
-                z_var, self.q_var, sim.table.d_lo_m, sim.table.d_hi_m, sim.step_params, pred)
+                np.ascontiguousarray(np.diagonal(tracks.cov, axis1=3, axis2=4)), tracks.v0,
+                tracks.w, z_all, z_var, self.q_var, sim.table.d_lo_m, sim.table.d_hi_m,
+                sim.step_params, pred)
         x_h = np.ascontiguousarray(pred[k_old])                                     # [m,2,G,2]
         z = np.ascontiguousarray(z_all[k_old])
         r = np.ascontiguousarray(z_var[k_old])
         w = np.ascontiguousarray(tracks.w[k_old])
-        x_new = np.empty((k_old.size, 2))
-        p_new = np.empty((k_old.size, 2, 2))
+        x_new = np.empty((k_old.size, 2, self.g, 2))
+        p_new = np.empty((k_old.size, 2, self.g, 2, 2))
         update_tracks(x_h, z, r, np.ascontiguousarray(tracks.cov[k_old]), w, self.dt,
                       self.q_var, self.log_kappa, P_FLOOR, self.privileged, x_new, p_new)
         support = tracks.support[k_old].copy()
@@ -237,8 +266,8 @@ class SceneEstimator:
         return kept
 
     def _estimate(self, scene: PerceivedScene, tracks: _Tracks) -> SceneEstimate:
-        n = tracks.ids.size
         p_b = tracks.w.sum(axis=2)
+        x, _ = tracks.mean()
         # As an offset from the first hypothesis: exact when a track's hypotheses are all one
         # value (an exact first reading), whatever the weights' round-off.
         v0_mean = tracks.v0[:, 0] + np.einsum("nbg,ng->n", tracks.w,
@@ -247,11 +276,11 @@ class SceneEstimator:
             belief = Belief.from_support(tracks.support)
         else:
             belief = Belief(p_b, self.threshold)
-        state = self._model_state(scene.ego_s_m, scene.ego_v_mps, scene.decision, tracks.x,
-                                  v0_mean)
-        return SceneEstimate(state, belief, tracks.ids.copy(),
-                             np.sqrt(np.maximum(tracks.cov[:, 0, 0], 0.0)) if n else np.zeros(0),
-                             np.sqrt(np.maximum(tracks.cov[:, 1, 1], 0.0)) if n else np.zeros(0))
+        state = self._model_state(scene.ego_s_m, scene.ego_v_mps, scene.decision, x, v0_mean)
+        by_b, var = tracks.by_behaviour()
+        std = np.sqrt(np.maximum(var, 0.0))
+        return SceneEstimate(state, belief, tracks.ids.copy(), std[:, 0].copy(),
+                             std[:, 1].copy(), by_b[:, :, 0].copy(), by_b[:, :, 1].copy())
 
 
 def _concat(a: _Tracks, b: _Tracks) -> _Tracks:

@@ -80,30 +80,32 @@ class ContingencyPlanner:
 
     def rollout(self, state: SimState, mu: NDArray[np.int8], weights: NDArray[np.float64],
                 policies: Sequence[Policy],
-                margin_m: Callable[[int], float] | None = None) -> RolloutResult:
+                margin_m: Callable[[int], NDArray[np.float64]] | None = None,
+                by_behaviour: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None,
+                ) -> RolloutResult:
         """The rollouts behind ``collision_rates``, with the engine's counters."""
         return rollout(self.sim, state, mu, weights, policies, self.horizon_decisions,
-                       share=self.share, margin_m=margin_m)
+                       share=self.share, margin_m=margin_m, by_behaviour=by_behaviour)
 
-    def margin(self, position_std_m: NDArray[np.float64], speed_std_mps: NDArray[np.float64],
-               ) -> Callable[[int], float] | None:
-        """The collision margin of rollout decision t: k sigma of the least certain target's
-        position at its end, sigma_t^2 = sigma_d^2 + ((t + 1) dt sigma_v)^2 (None: exact)."""
-        if self.margin_sigmas <= 0.0 or position_std_m.size == 0:
+    def margin(self, position_std_m: NDArray[np.float64],
+               ) -> Callable[[int], NDArray[np.float64]] | None:
+        """Each target's collision margin [N] in the rollouts: k sigma of its estimated
+        position (None: exact). Speed and desired-speed errors are not in it: the rollouts
+        already start from the state given each sampled behaviour, and the desired speed
+        tracks the readings."""
+        if self.margin_sigmas <= 0.0 or not np.any(position_std_m):
             return None
-        var_d = float(np.max(position_std_m ** 2))
-        var_v = float(np.max(speed_std_mps ** 2))
-        if var_d == 0.0 and var_v == 0.0:
-            return None
-        k, dt = self.margin_sigmas, self.sim.scenario.timing.decision_dt_s
-        return lambda t: k * float(np.sqrt(var_d + ((t + 1) * dt) ** 2 * var_v))
+        margin = self.margin_sigmas * position_std_m
+        return lambda t: margin
 
     def decide(self, state: SimState, belief: Belief, policies: Sequence[Policy],
                rng: np.random.Generator, position_std_m: NDArray[np.float64] | None = None,
-               speed_std_mps: NDArray[np.float64] | None = None) -> PlannerDecision:
+               by_behaviour: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None,
+               ) -> PlannerDecision:
         """Algorithm 2, one decision: which of ``policies`` acts now from ``state`` (B=1).
-        ``position_std_m``, ``speed_std_mps`` [N]: how uncertain the state's targets are
-        (default exact); the rollouts' collision intervals widen by ``margin``."""
+        ``position_std_m`` [N]: how uncertain the targets' positions are (default exact); the
+        rollouts' collision intervals widen by ``margin``.
+        ``by_behaviour``: the targets' (d, v) given each behaviour (``rollouts.rollout``)."""
         if not policies:
             raise ValueError("the planner needs at least one policy")
         if state.batch_size != 1:
@@ -111,10 +113,8 @@ class ContingencyPlanner:
         t0 = time.perf_counter()
         relevant = state.target_d_m[0] >= self.sim.table.clear_d_m
         mu, weights, enumerated = sample_configurations(belief, self.samples, rng, relevant)
-        margin = None
-        if position_std_m is not None and speed_std_mps is not None:
-            margin = self.margin(position_std_m[relevant], speed_std_mps[relevant])
-        result = self.rollout(state, mu, weights, policies, margin)
+        margin = None if position_std_m is None else self.margin(position_std_m)
+        result = self.rollout(state, mu, weights, policies, margin, by_behaviour)
         rates, clear = result.collision_rates(), result.expected_clear_decisions()
         chosen = choose_policy(rates, clear, self.break_ties_by_progress)
         return PlannerDecision(chosen, rates, clear, belief, int(mu.shape[0]), enumerated,

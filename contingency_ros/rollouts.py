@@ -89,15 +89,19 @@ def merge_configurations(mu: NDArray[np.int8], weights: NDArray[np.float64],
 
 def rollout(sim: Simulator, state: SimState, mu: NDArray[np.int8],
             weights: NDArray[np.float64], policies: Sequence[Policy], horizon_decisions: int,
-            share: bool = True, margin_m: Callable[[int], float] | None = None,
+            share: bool = True,
+            margin_m: Callable[[int], NDArray[np.float64]] | None = None,
+            by_behaviour: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None,
             ) -> RolloutResult:
     """Roll every policy out from ``state`` (B = 1) under every configuration ``mu`` [S, N]
     for at most ``horizon_decisions`` decisions. ``share=False`` rolls every configuration out
     on its own, duplicates included, and calls the policies on every observation: the same
-    estimates, for tests and benchmarks. ``margin_m(step)`` (default none) widens every
+    estimates, for tests and benchmarks. ``margin_m(step)`` [N] (default none) widens each
     target's collision interval by that many metres at each end during decision ``step``
     (0-based) of the rollouts: the planner's allowance for what it does not know exactly of the
-    targets' positions."""
+    targets' positions. ``by_behaviour`` = (d [N, 2], v [N, 2]): each target's position and
+    speed given each behaviour, which a rollout then starts from under its configuration's
+    behaviours (the rows still share work exactly where their states agree)."""
     if state.batch_size != 1:
         raise ValueError(f"rollouts start from one environment, got {state.batch_size}")
     if mu.ndim != 2 or mu.shape[1] != state.target_count:
@@ -110,6 +114,14 @@ def rollout(sim: Simulator, state: SimState, mu: NDArray[np.int8],
     total = n_pol * n_cfg
     batch = state.repeat(total)
     batch.behaviour[:] = np.tile(configs, (n_pol, 1))
+    if by_behaviour is not None:
+        d_b, v_b = by_behaviour
+        if d_b.shape != (state.target_count, 2) or v_b.shape != d_b.shape:
+            raise ValueError(f"by_behaviour must be two [{state.target_count}, 2] arrays, got "
+                             f"{d_b.shape} and {v_b.shape}")
+        cols = np.arange(state.target_count)[None, :]
+        batch.target_d_m[:] = d_b[cols, batch.behaviour]
+        batch.target_v_mps[:] = v_b[cols, batch.behaviour]
     rollout_id = np.arange(total, dtype=np.int64)
     collided = np.zeros(total, dtype=np.bool_)
     clear_decisions = np.full(total, horizon_decisions, dtype=np.int64)
@@ -118,6 +130,7 @@ def rollout(sim: Simulator, state: SimState, mu: NDArray[np.int8],
     unique_policy = np.empty(total, dtype=np.int64)
     unique_action = np.empty(total, dtype=np.int64)
     counts = np.zeros(2, dtype=np.int64)         # simulated, shared
+    no_margin = np.zeros(state.target_count)
     n, steps, policy_rows = total, 0, 0
     while steps < horizon_decisions and n:
         n_unique = observe_distinct(
@@ -135,17 +148,19 @@ def rollout(sim: Simulator, state: SimState, mu: NDArray[np.int8],
                 unique_action[lo:hi] = actions
         policy_rows += n_unique
         _check_action_range(unique_action[:n_unique], sim.n_actions)
-        table_lo, table_hi = sim.table.d_lo_m, sim.table.d_hi_m
-        if margin_m is not None:
-            m = float(margin_m(steps))
-            if m > 0.0:
-                table_lo, table_hi = table_lo - m, table_hi + m
+        if margin_m is None:
+            margin = no_margin
+        else:
+            margin = np.ascontiguousarray(margin_m(steps), dtype=np.float64)
+            if margin.shape != (state.target_count,):
+                raise ValueError(f"margin_m must give [{state.target_count}] metres, got "
+                                 f"{margin.shape}")
         n = advance_rollouts(
             n, batch.ego_s_m, batch.ego_v_mps, batch.target_d_m, batch.target_v_mps,
             batch.target_desired_v_mps, batch.behaviour, batch.decision_index, rollout_id,
             unique_index, unique_action, sim.accelerations_mps2, collided, clear_decisions,
-            steps + 1, table_lo, table_hi, sim.step_params,
-            sim.table.zone_exit_s_m, share, counts)
+            steps + 1, sim.table.d_lo_m, sim.table.d_hi_m, sim.step_params,
+            sim.table.zone_exit_s_m, share, counts, margin)
         steps += 1
     return RolloutResult(configs, w, collided.reshape(n_pol, n_cfg),
                          clear_decisions.reshape(n_pol, n_cfg), steps, int(counts[0]),
@@ -205,6 +220,7 @@ def advance_rollouts(
     accelerations: np.ndarray, collided: np.ndarray, clear_decisions: np.ndarray, step: int,
     table_lo: np.ndarray, table_hi: np.ndarray, params: np.ndarray, zone_exit_s: float,
     share: bool, counts: np.ndarray,
+    margin: np.ndarray,            # [N] m widening each target's collision interval, this step
 ) -> int:
     """One decision of the first ``n`` rows; returns how many are still running, compacted to
     the front in order. ``collided[rollout_id]`` is set for rows that collide, and
@@ -246,7 +262,7 @@ def advance_rollouts(
                 pre[2 + n_tgt + i] = tgt_v[j, i]
             hit = advance_env(j, ego_s, ego_v, tgt_d, tgt_v, tgt_v_desired, behaviour,
                                 accelerations[action], table_lo, table_hi, params, acc,
-                                sensitive)
+                                sensitive, margin)
             for i in range(n_tgt):
                 last_behaviour[i] = behaviour[j, i]
             post[0] = ego_s[j]

@@ -444,3 +444,63 @@ def test_bad_inputs_are_refused(sim: Simulator) -> None:
         ContingencyPlanner(sim, samples=0)
     with pytest.raises(ValueError):
         ContingencyPlanner(sim, horizon_decisions=0)
+
+
+# ---------------------------------------------------------- margins and per-behaviour starts
+def near_miss_state() -> SimState:
+    """The ego at the start, a lone aggressive target far enough ahead that going now clears
+    it, the others far behind: go is safe by a few metres."""
+    d = [-6.0] + [120.0 + 15.0 * k for k in range(N - 1)]
+    return make_state(17.0, 6.0, d, [AGGRESSIVE] * N)
+
+
+def test_a_zero_margin_and_equal_behaviour_states_change_nothing(sim: Simulator) -> None:
+    from contingency_ros.rollouts import rollout
+
+    state = danger_state()
+    mu = all_configurations(N)[::7]
+    w = np.full(mu.shape[0], 1.0 / mu.shape[0])
+    policies = [go_policy(sim), StopBeforeConflictPolicy(sim)]
+    plain = rollout(sim, state, mu, w, policies, 20)
+    same = rollout(sim, state, mu, w, policies, 20, margin_m=lambda t: np.zeros(N),
+                   by_behaviour=(np.repeat(state.target_d_m[0][:, None], 2, axis=1),
+                                 np.repeat(state.target_v_mps[0][:, None], 2, axis=1)))
+    np.testing.assert_array_equal(plain.collided, same.collided)
+    np.testing.assert_array_equal(plain.clear_decisions, same.clear_decisions)
+    assert (plain.simulated_rows, plain.shared_rows) == (same.simulated_rows, same.shared_rows)
+
+
+def test_a_margin_widens_only_its_own_target(sim: Simulator) -> None:
+    """Go passes the lone target just ahead; a margin on that target turns the pass into a
+    collision, the same margin on a far target does not."""
+    from contingency_ros.rollouts import rollout
+
+    state = near_miss_state()
+    mu = np.full((1, N), AGGRESSIVE, dtype=np.int8)
+    w = np.ones(1)
+    go = [go_policy(sim)]
+    assert not rollout(sim, state, mu, w, go, 20).collided.any()
+    near = np.zeros(N)
+    near[0] = 30.0
+    far = np.zeros(N)
+    far[-1] = 30.0
+    assert rollout(sim, state, mu, w, go, 20, margin_m=lambda t: near).collided.all()
+    assert not rollout(sim, state, mu, w, go, 20, margin_m=lambda t: far).collided.any()
+
+
+def test_rollouts_start_from_the_state_given_each_behaviour(sim: Simulator) -> None:
+    """The target's position given 'cooperative' puts it in the ego's way, given 'aggressive'
+    out of it: the configuration's behaviour picks which start its rollout uses."""
+    from contingency_ros.rollouts import rollout
+
+    state = near_miss_state()
+    mu = np.array([[COOPERATIVE] + [AGGRESSIVE] * (N - 1), [AGGRESSIVE] * N], dtype=np.int8)
+    d_b = np.repeat(state.target_d_m[0][:, None], 2, axis=1)
+    v_b = np.repeat(state.target_v_mps[0][:, None], 2, axis=1)
+    d_b[0, COOPERATIVE] = 11.0      # in the way of an ego that goes (as in danger_state)
+    result = rollout(sim, state, mu, np.full(2, 0.5), [go_policy(sim)], 20,
+                     by_behaviour=(d_b, v_b))
+    assert result.collided.tolist() == [[True, False]]
+    with pytest.raises(ValueError, match="by_behaviour"):
+        rollout(sim, state, mu, np.full(2, 0.5), [go_policy(sim)], 20,
+                by_behaviour=(d_b[:, :1], v_b[:, :1]))

@@ -69,7 +69,7 @@ belief:                                  # p(b_i | tau) and the estimate of what
   model_speed_std_mps: 0.1               # ... and of its speed, beyond the sensor noise
   max_likelihood_ratio: 50.0             # one reading changes a behaviour's odds by at most this factor
   support_threshold: 0.01                # a behaviour below this probability is not rolled out
-  desired_speed_hypotheses: 5            # desired-speed values per target in the estimator
+  desired_speed_hypotheses: 9            # desired-speed values per target in the estimator
 
 planner:
   samples: 200                           # M
