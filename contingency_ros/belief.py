@@ -142,15 +142,27 @@ def _distinct_codes(size: int, count: int, rng: np.random.Generator) -> NDArray[
 
 
 _WEIGHTED_ROUNDS = 8     # draw rounds before settling for fewer distinct members
+_GUMBEL_MAX_FREE = 12    # up to 2^12 members: rank them all (Gumbel-top-k) instead of drawing
 
 
 def _distinct_weighted_codes(p_aggressive: NDArray[np.float64], count: int,
                              rng: np.random.Generator) -> NDArray[np.int64]:
-    """Up to ``count`` distinct configurations of the free targets (bit f = target f
-    aggressive), drawn one after another from prod_f Bernoulli(p_f), repeats skipped. A very
-    peaked belief may have fewer than ``count`` members worth drawing: after a few rounds the
-    distinct ones drawn so far are returned."""
-    weights = np.int64(1) << np.arange(p_aggressive.size, dtype=np.int64)
+    """``count`` distinct configurations of the free targets (bit f = target f aggressive),
+    drawn one after another from prod_f Bernoulli(p_f), repeats skipped. Up to 2^12 members
+    this is exact and costs one ranking; beyond, a very peaked belief may have fewer than
+    ``count`` members worth drawing: after a few rounds the distinct ones drawn so far are
+    returned."""
+    n_free = p_aggressive.size
+    if n_free <= _GUMBEL_MAX_FREE:
+        # Every member's log-probability plus a Gumbel draw, the ``count`` largest: exactly
+        # successive sampling without replacement in proportion to p(mu) (Gumbel-top-k).
+        codes = np.arange(1 << n_free, dtype=np.int64)
+        bits = (codes[:, None] >> np.arange(n_free)[None, :]) & 1                 # [S, F]
+        log_p = np.where(bits == 1, np.log(p_aggressive)[None, :],
+                         np.log1p(-p_aggressive)[None, :]).sum(axis=1)
+        keys = log_p + rng.gumbel(size=codes.size)
+        return codes[np.argsort(-keys, kind="stable")[:count]]
+    weights = np.int64(1) << np.arange(n_free, dtype=np.int64)
     drawn = np.empty(0, dtype=np.int64)
     for _ in range(_WEIGHTED_ROUNDS):
         draws = rng.random((2 * count, p_aggressive.size)) < p_aggressive[None, :]

@@ -48,7 +48,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .belief import Belief
-from .estimation_kernel import predict_hypotheses, update_tracks
+from .estimation_kernel import predict_hypotheses, summarize_tracks, update_tracks
 from .perception import PerceivedScene
 from .simulator import SimState, Simulator
 
@@ -84,29 +84,14 @@ class _Tracks:
         return _Tracks(self.ids[index], self.x[index], self.cov[index], self.v0[index],
                        self.w[index], self.support[index])
 
-    def mean(self) -> tuple[FloatArray, FloatArray]:
-        """The mixture over hypotheses: (d, v) [n, 2] and its covariance [n, 2, 2]. As an
-        offset from the first hypothesis, so that equal hypotheses give their value exactly."""
-        base = self.x[:, 0, 0, :]                                                   # [n, 2]
-        dev0 = self.x - base[:, None, None, :]
-        mean = base + np.einsum("nbg,nbgi->ni", self.w, dev0)
-        dev = self.x - mean[:, None, None, :]
-        cov = np.einsum("nbg,nbgij->nij", self.w, self.cov) + np.einsum(
-            "nbg,nbgi,nbgj->nij", self.w, dev, dev)
-        return mean, cov
-
-    def by_behaviour(self) -> tuple[FloatArray, FloatArray]:
-        """(d, v) given each behaviour [n, 2, 2] (track, b, component), and the variances
-        within a behaviour averaged over the belief [n, 2]: what is uncertain once b is
-        sampled (b itself the planner samples)."""
-        p_b = np.maximum(self.w.sum(axis=2), 1e-300)                                # [n, 2]
-        w_b = self.w / p_b[:, :, None]                                              # [n, 2, G]
-        base = self.x[:, :, 0, :]                                                   # [n, 2, 2]
-        mean = base + np.einsum("nbg,nbgi->nbi", w_b, self.x - base[:, :, None, :])
-        dev = self.x - mean[:, :, None, :]
-        var = (np.einsum("nbg,nbgii->nbi", w_b, self.cov)
-               + np.einsum("nbg,nbgi->nbi", w_b, dev * dev))                        # [n, 2, 2]
-        return mean, np.einsum("nb,nbi->ni", self.w.sum(axis=2), var)
+    def moments(self) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """The mixture's (d, v) [n, 2]; (d, v) given each behaviour [n, 2, 2] (track, b,
+        component); and the variances within a behaviour averaged over the belief [n, 2]: what
+        is uncertain once b is sampled (b itself the planner samples)."""
+        n = self.ids.size
+        mean, by_b, var = np.empty((n, 2)), np.empty((n, 2, 2)), np.empty((n, 2))
+        summarize_tracks(self.x, self.cov, self.w, mean, by_b, var)
+        return mean, by_b, var
 
 
 class SceneEstimator:
@@ -199,10 +184,11 @@ class SceneEstimator:
         else:
             assert prev is not None and tracks is not None
             tracks = self._advance(prev, tracks, scene, self.applied_action(scene), truth)
-        order = np.argsort(tracks.mean()[0][:, 0], kind="stable")
+        mean, by_b, var = tracks.moments()
+        order = np.argsort(mean[:, 0], kind="stable")
         tracks = tracks.take(order)
         self._tracks, self._previous = tracks, scene
-        return self._estimate(scene, tracks)
+        return self._estimate(scene, tracks, mean[order], by_b[order], var[order])
 
     def _model_state(self, ego_s: float, ego_v: float, decision: int, x: FloatArray,
                      v0: FloatArray) -> SimState:
@@ -247,8 +233,9 @@ class SceneEstimator:
         if self.update_rule == "consistency":
             support = self._consistent(support, x_h, z)
         carried = _Tracks(tracks.ids[k_old], x_new, p_new, tracks.v0[k_old], w, support)
-        fresh = self._new_tracks(scene, np.flatnonzero(~old), truth)
-        return _concat(carried, fresh)
+        if old.all():
+            return carried
+        return _concat(carried, self._new_tracks(scene, np.flatnonzero(~old), truth))
 
     def _consistent(self, support: NDArray[np.bool_], x_h: FloatArray,
                     z: FloatArray) -> NDArray[np.bool_]:
@@ -265,9 +252,9 @@ class SceneEstimator:
         kept[still] = closest[still]
         return kept
 
-    def _estimate(self, scene: PerceivedScene, tracks: _Tracks) -> SceneEstimate:
+    def _estimate(self, scene: PerceivedScene, tracks: _Tracks, x: FloatArray,
+                  by_b: FloatArray, var: FloatArray) -> SceneEstimate:
         p_b = tracks.w.sum(axis=2)
-        x, _ = tracks.mean()
         # As an offset from the first hypothesis: exact when a track's hypotheses are all one
         # value (an exact first reading), whatever the weights' round-off.
         v0_mean = tracks.v0[:, 0] + np.einsum("nbg,ng->n", tracks.w,
@@ -277,7 +264,6 @@ class SceneEstimator:
         else:
             belief = Belief(p_b, self.threshold)
         state = self._model_state(scene.ego_s_m, scene.ego_v_mps, scene.decision, x, v0_mean)
-        by_b, var = tracks.by_behaviour()
         std = np.sqrt(np.maximum(var, 0.0))
         return SceneEstimate(state, belief, tracks.ids.copy(), std[:, 0].copy(),
                              std[:, 1].copy(), by_b[:, :, 0].copy(), by_b[:, :, 1].copy())

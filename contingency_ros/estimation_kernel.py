@@ -55,8 +55,9 @@ def predict_hypotheses(
     pred: np.ndarray,         # [n, 2, G, 2] out: (d, v) of track i under (b, g)
 ) -> None:
     """Stage 1: every track under hypothesis k at once, to find each track's best fit to its
-    new reading. Stage 2: track i under each hypothesis (from its own state under it), the
-    others at their best fit."""
+    new reading. Stage 2: track i under each hypothesis (from its own state under it), its
+    leaders at their best fit (a collision with a follower, which would freeze the scene in
+    the simulator, is not seen there: that decision ends the episode anyway)."""
     n, g = v0.shape
     h = 2 * g
     es = np.empty(1)
@@ -87,11 +88,14 @@ def predict_hypotheses(
                 best_score[i] = score
                 best[i] = k
     for i in range(n):
+        # Followers never move a leader: track i's row needs the tracks up to i only.
+        m = i + 1
         for k in range(h):
             hyp[:] = best
             hyp[i] = k
-            _step_hypotheses(ego_s, ego_v, ego_accel, x, v0, hyp, es, ev, d_row, v_row, v0_row,
-                             b_row, acc, sensitive, no_margin, table_lo, table_hi, params)
+            _step_hypotheses(ego_s, ego_v, ego_accel, x[:m], v0[:m], hyp[:m], es, ev,
+                             d_row[:, :m], v_row[:, :m], v0_row[:, :m], b_row[:, :m], acc[:m],
+                             sensitive[:m], no_margin[:m], table_lo, table_hi, params)
             pred[i, k // g, k % g, 0] = d_row[0, i]
             pred[i, k // g, k % g, 1] = v_row[0, i]
 
@@ -187,3 +191,43 @@ def update_tracks(
                 w[t, lo, gi] = (w[t, lo, gi] / p_b[lo] * p_floor if p_b[lo] > 0.0
                                 else p_floor / g)
                 w[t, 1 - lo, gi] *= (1.0 - p_floor) / p_b[1 - lo]
+
+
+@numba.njit(cache=True, nogil=True)
+def summarize_tracks(
+    x: np.ndarray,            # [n, 2, G, 2] state under each hypothesis
+    cov: np.ndarray,          # [n, 2, G, 2, 2]
+    w: np.ndarray,            # [n, 2, G] posterior
+    mean: np.ndarray,         # [n, 2] out: the mixture's (d, v)
+    by_b: np.ndarray,         # [n, 2, 2] out: (d, v) given each behaviour
+    var: np.ndarray,          # [n, 2] out: (d, v) variances within a behaviour, averaged
+) -> None:
+    """The mixture's moments. Means are offsets from the first hypothesis, so that equal
+    hypotheses give their value exactly."""
+    n, _, g, _ = x.shape
+    for t in range(n):
+        for c in range(2):
+            base = x[t, 0, 0, c]
+            acc = 0.0
+            for b in range(2):
+                for gi in range(g):
+                    acc += w[t, b, gi] * (x[t, b, gi, c] - base)
+            mean[t, c] = base + acc
+            var[t, c] = 0.0
+        for b in range(2):
+            p_b = 0.0
+            for gi in range(g):
+                p_b += w[t, b, gi]
+            p_b = max(p_b, 1e-300)
+            for c in range(2):
+                base = x[t, b, 0, c]
+                acc = 0.0
+                for gi in range(g):
+                    acc += w[t, b, gi] * (x[t, b, gi, c] - base)
+                m = base + acc / p_b
+                by_b[t, b, c] = m
+                spread = 0.0
+                for gi in range(g):
+                    dev = x[t, b, gi, c] - m
+                    spread += w[t, b, gi] * (cov[t, b, gi, c, c] + dev * dev)
+                var[t, c] += spread          # = p_b * (within-behaviour variance)
