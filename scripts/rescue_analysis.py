@@ -17,7 +17,7 @@ converts the rescue's extra cost into decisions (score difference / step reward)
 gap of the issue's target (H-control's average over its successes minus pi*'s over its own)
 follows from those parts.
 
-Example (the packaged cooperative model, then session 4's with an earlier trigger):
+Example (the packaged cooperative model, then an earlier model with a shorter trigger):
 
     .venv/bin/python scripts/rescue_analysis.py --json docs/results/rescue/current.json
     .venv/bin/python scripts/rescue_analysis.py \\
