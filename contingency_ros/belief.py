@@ -142,18 +142,21 @@ def _distinct_codes(size: int, count: int, rng: np.random.Generator) -> NDArray[
 
 
 _WEIGHTED_ROUNDS = 8     # draw rounds before settling for fewer distinct members
-_GUMBEL_MAX_FREE = 12    # up to 2^12 members: rank them all (Gumbel-top-k) instead of drawing
+_GUMBEL_MAX_FREE = 16    # rank all members (Gumbel-top-k) when there are at most 2^16 of them
+_GUMBEL_PER_SAMPLE = 16  # ... and at most this many per sample wanted (else drawing is cheaper)
 
 
 def _distinct_weighted_codes(p_aggressive: NDArray[np.float64], count: int,
                              rng: np.random.Generator) -> NDArray[np.int64]:
     """``count`` distinct configurations of the free targets (bit f = target f aggressive),
-    drawn one after another from prod_f Bernoulli(p_f), repeats skipped. Up to 2^12 members
-    this is exact and costs one ranking; beyond, a very peaked belief may have fewer than
+    drawn one after another from prod_f Bernoulli(p_f), repeats skipped. For a small support
+    (or one not much larger than ``count``) every member is ranked once (Gumbel-top-k), which is
+    exact; otherwise draws come in rounds, and a very peaked belief may have fewer than
     ``count`` members worth drawing: after a few rounds the distinct ones drawn so far are
     returned."""
     n_free = p_aggressive.size
-    if n_free <= _GUMBEL_MAX_FREE:
+    if n_free <= 8 or (n_free <= _GUMBEL_MAX_FREE
+                       and (1 << n_free) <= _GUMBEL_PER_SAMPLE * count):
         # Every member's log-probability plus a Gumbel draw, the ``count`` largest: exactly
         # successive sampling without replacement in proportion to p(mu) (Gumbel-top-k).
         codes = np.arange(1 << n_free, dtype=np.int64)
@@ -161,7 +164,10 @@ def _distinct_weighted_codes(p_aggressive: NDArray[np.float64], count: int,
         log_p = np.where(bits == 1, np.log(p_aggressive)[None, :],
                          np.log1p(-p_aggressive)[None, :]).sum(axis=1)
         keys = log_p + rng.gumbel(size=codes.size)
-        return codes[np.argsort(-keys, kind="stable")[:count]]
+        if count >= codes.size:
+            return codes[np.argsort(-keys, kind="stable")]
+        top = np.argpartition(-keys, count - 1)[:count]
+        return codes[top[np.argsort(-keys[top], kind="stable")]]
     weights = np.int64(1) << np.arange(n_free, dtype=np.int64)
     drawn = np.empty(0, dtype=np.int64)
     for _ in range(_WEIGHTED_ROUNDS):
