@@ -116,6 +116,14 @@ class ContingencyPlanner:
         margin = None if position_std_m is None else self.margin(position_std_m)
         result = self.rollout(state, mu, weights, policies, margin, by_behaviour)
         rates, clear = result.collision_rates(), result.expected_clear_decisions()
+        tied = rates <= rates.min() + _TIE
+        if margin is not None and tied.sum() > 1 and rates.min() > 0.0:
+            # Equally unsafe with the margin: the nominal rollouts (no margin) decide among
+            # them, so that an allowance for uncertainty never hands control to the quicker
+            # of two policies that only the allowance made equal.
+            nominal = self.rollout(state, mu, weights, policies, None, by_behaviour)
+            rates = np.where(tied, nominal.collision_rates(), rates)
+            clear = np.where(tied, nominal.expected_clear_decisions(), clear)
         chosen = choose_policy(rates, clear, self.break_ties_by_progress)
         return PlannerDecision(chosen, rates, clear, belief, int(mu.shape[0]), enumerated,
                                result.decisions, time.perf_counter() - t0)

@@ -504,3 +504,33 @@ def test_rollouts_start_from_the_state_given_each_behaviour(sim: Simulator) -> N
     with pytest.raises(ValueError, match="by_behaviour"):
         rollout(sim, state, mu, np.full(2, 0.5), [go_policy(sim)], 20,
                 by_behaviour=(d_b[:, :1], v_b[:, :1]))
+
+
+def test_policies_the_margin_makes_equally_unsafe_are_told_apart_without_it(
+        sim: Simulator, monkeypatch: pytest.MonkeyPatch) -> None:
+    """With the margin both policies collide (a tie the progress rule would hand to the
+    quicker, pi*); the nominal rollouts find only pi* colliding, so pi1 acts. Without a tie,
+    or with exact positions, the nominal rollouts are never run."""
+    from contingency_ros.rollouts import RolloutResult
+
+    calls: list[bool] = []
+
+    def fake(self: ContingencyPlanner, state: SimState, mu: NDArray[np.int8],
+             weights: NDArray[np.float64], policies: Sequence[Policy],
+             margin_m: object = None, by_behaviour: object = None) -> RolloutResult:
+        calls.append(margin_m is not None)
+        hit = np.array([[True], [True]]) if margin_m is not None else np.array([[True], [False]])
+        clear = np.array([[5], [9]]) if margin_m is not None else np.array([[20], [9]])
+        return RolloutResult(mu[:1], np.ones(1), hit, clear, 3, 1, 0, 1)
+
+    monkeypatch.setattr(ContingencyPlanner, "rollout", fake)
+    planner = ContingencyPlanner(sim)
+    state, belief = danger_state(), Belief.uniform(N)
+    pols = [go_policy(sim), StopBeforeConflictPolicy(sim)]
+    uncertain = np.full(N, 1.0)
+    d = planner.decide(state, belief, pols, np.random.default_rng(0), uncertain)
+    assert calls == [True, False] and d.chosen == 1
+    np.testing.assert_array_equal(d.collision_rate, [1.0, 0.0])
+    calls.clear()
+    d = planner.decide(state, belief, pols, np.random.default_rng(0), np.zeros(N))
+    assert calls == [False]      # exact positions: no margin, one rollout
