@@ -18,7 +18,13 @@ sim_node:
     realtime_rate_hz: 0.0       # 0 = 1 / decision_dt_s (2 Hz): sim time at wall speed
     marker_period_s: 0.2        # wall s between /sim/markers
     clock_max_rate_hz: 50.0     # most /clock per wall second (lockstep runs far faster)
-    autostart: true             # false: wait for /sim/start (std_srvs/Trigger)
+    autostart: true             # start once the planner lists min_usable_policies usable
+                                # policies; false: wait for /sim/start (std_srvs/Trigger)
+    min_usable_policies: 2      # = the policy sections below (pi_star, pi1)
+    wait_for_recorder: ""       # recorder node to wait for before the first episode (its
+                                # subscriptions to every per-decision topic); "" = none.
+                                # contingency-stack --bags and the launch file's record:=true
+                                # set it to recorder_node
 
 policy_pi_star:
   ros__parameters:

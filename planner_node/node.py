@@ -3,9 +3,12 @@
 It polls the ROS graph for /policy/<name>/description topics and subscribes to each policy's
 description, weights and action. From the latched weights it builds a *mirror* of the policy
 (``decode_checkpoint`` verifies the digest, layout and scenario; a bad one is refused with a
-diagnostic) for the rollouts. A policy is usable while its action publisher is alive (QoS
-liveliness, so a SIGKILLed node is dropped after one lease) and its mirror matches its current
-description. Usable policies are ordered by role (optimal, contingency, other), then name.
+diagnostic) for the rollouts. Which policies are usable is ``contingency_ros.ros.registry``'s
+business: a policy is usable while its action publisher is alive (QoS liveliness, so a
+SIGKILLed node is dropped after one lease), its description is that of the process serving it
+now (a restarted node resets it until its own description arrives) and its mirror was built
+from the weights that description names. Usable policies are ordered by role (optimal,
+contingency, other), then name.
 
 For each /sim/scene (contingency_msgs/PerceivedScene: what the ego's sensors report, nothing
 hidden) it runs ``HierarchicalController.act`` (estimate of the hidden state and belief update,
@@ -30,8 +33,9 @@ from __future__ import annotations
 import json
 import time
 from collections import Counter, OrderedDict
-from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from geometry_msgs.msg import AccelStamped
@@ -62,6 +66,13 @@ from contingency_ros.ros.convert import (
     parse_weights,
 )
 from contingency_ros.ros.diagnostics import ERROR, OK, WARN, Diagnostics
+from contingency_ros.ros.registry import (
+    DescriptionError,
+    PolicyDescription,
+    PolicyRecord,
+    PolicyRegistry,
+    served_distrust,
+)
 from contingency_ros.ros.runtime import (
     declare,
     describe,
@@ -72,10 +83,6 @@ from contingency_ros.ros.topics import Label
 from contingency_ros.scripted import SafeFallbackPolicy
 from contingency_ros.simulator import Simulator
 
-if TYPE_CHECKING:
-    from contingency_ros.greedy_policy import GreedyQPolicy
-
-ROLE_ORDER = {"optimal": 0, "contingency": 1, "other": 2}
 KEEP_LABELS = 8     # served actions / observations kept per policy, newest labels
 
 
@@ -85,55 +92,15 @@ def _bounded_put(d: OrderedDict[Label, Any], key: Label, value: Any) -> None:
         d.popitem(last=False)
 
 
-@dataclass
-class PolicyEntry:
-    """What the planner knows of one /policy/<name>."""
+@dataclass(frozen=True)
+class Planned:
+    """A policy as a decision planned with it: its mirror's digest and its process then."""
 
+    record: PolicyRecord
     name: str
-    subscriptions: list[Subscription] = field(default_factory=list)
-    description: dict[str, Any] | None = None
-    weights: bytes | None = None
-    weights_claimed: str | None = None
-    mirror: GreedyQPolicy | None = None
-    mirror_digest: str | None = None
-    refused: str | None = None          # why its current checkpoint was refused
-    alive_count: int | None = None      # from liveliness events; None until the first
-    publishers: int = 0                 # action publishers in the graph (last poll)
-    # Valid actions vouch for the node until this (monotonic) time: a node that is serving is
-    # alive even if a liveliness assertion got lost on a starved machine.
-    active_until: float = 0.0
-    was_alive: bool = False             # as last published on /planner/policies
-    actions: OrderedDict[Label, ServedAction] = field(default_factory=OrderedDict)
-
-    @property
-    def role(self) -> str:
-        return str((self.description or {}).get("role", ""))
-
-    @property
-    def digest(self) -> str | None:
-        d = (self.description or {}).get("weights_sha256")
-        return d if isinstance(d, str) else None
-
-    @property
-    def alive(self) -> bool:
-        if time.monotonic() < self.active_until:
-            return True
-        return self.alive_count > 0 if self.alive_count is not None else self.publishers > 0
-
-    def state(self) -> str:
-        if self.description is None:
-            return "no_description"
-        if not self.alive:
-            return "not_alive"
-        if self.refused is not None:
-            return "refused"
-        if self.mirror is None or self.mirror_digest != self.digest:
-            return "waiting_for_weights"
-        return "usable"
-
-    @property
-    def usable(self) -> bool:
-        return self.state() == "usable"
+    role: str
+    digest: str
+    instance: str | None
 
 
 @dataclass
@@ -144,8 +111,8 @@ class Pending:
     received: float                     # wall time the scene arrived
     deadline: float
     step: ControlStep
-    used: list[PolicyEntry]             # the policies planned over, in order
-    chosen: PolicyEntry | None          # None: fallback
+    used: list[Planned]                 # the policies planned over, in order
+    chosen: Planned | None              # None: fallback
     planned: float = 0.0                # wall time act() returned
 
 
@@ -181,7 +148,9 @@ class PlannerNode(Node):
                                  guarded(self, self._on_observation), qos.STATE)
         self.add_post_set_parameters_callback(self._apply_change)
 
-        self.entries: dict[str, PolicyEntry] = {}
+        self.registry = PolicyRegistry(self.liveliness_lease_s, self._decode)
+        self.subscriptions_of: dict[str, dict[str, Subscription]] = {}
+        self._resets_logged: dict[str, int] = {}
         self.episode: int | None = None          # of the latest scene
         self.last_label: Label | None = None
         self.last_stamp_ns = -1
@@ -194,8 +163,9 @@ class PlannerNode(Node):
         self.next_poll = 0.0
         self.next_summary = 0.0
         self._published_policies = ""
+        self._logged_usable: list[str] | None = None
         self._warm_up()
-        self._publish_policies()
+        self._publish_policies(time.monotonic())
         self.get_logger().info(f"planning with M = {self.controller.planner.samples}, action "
                                f"deadline {self.action_deadline_s * 1e3:g} ms")
 
@@ -249,159 +219,154 @@ class PlannerNode(Node):
 
     # ------------------------------------------------------------------------- policies
     def _poll_graph(self) -> None:
+        now = time.monotonic()
         for topic, types in self.get_topic_names_and_types():
             parsed = topics.parse_policy_topic(topic)
-            if (parsed is None or parsed[1] != "description" or parsed[0] in self.entries
+            if (parsed is None or parsed[1] != "description" or parsed[0] in self.registry
                     or "std_msgs/msg/String" not in types or self.count_publishers(topic) == 0):
                 continue
             self._add_entry(parsed[0])
-        for entry in list(self.entries.values()):
-            entry.publishers = self.count_publishers(topics.policy_topic(entry.name, "action"))
-            described = self.count_publishers(topics.policy_topic(entry.name, "description"))
-            if entry.publishers == 0 and described == 0:
-                self._remove_entry(entry, "left the graph")
-        self._publish_policies()
+        for rec in list(self.registry.records.values()):
+            infos = self.get_publishers_info_by_topic(topics.policy_topic(rec.name, "action"))
+            rec.on_publishers(bytes(i.endpoint_gid) for i in infos)
+            self._log_reset(rec)
+            described = self.count_publishers(topics.policy_topic(rec.name, "description"))
+            if rec.publishers == 0 and described == 0:
+                self._remove_entry(rec, "left the graph")
+        self._publish_policies(now)
 
     def _add_entry(self, name: str) -> None:
-        entry = PolicyEntry(name)
-        self.entries[name] = entry
+        rec = self.registry.add(name)
 
         def on_liveliness(info: QoSLivelinessChangedInfo) -> None:
-            self._on_liveliness(entry, info)
-
-        def on_description(msg: String) -> None:
-            self._on_description(entry, msg)
+            self._on_liveliness(rec, info)
 
         def on_weights(msg: UInt8MultiArray) -> None:
-            self._on_weights(entry, msg)
+            self._on_weights(rec, msg)
 
         def on_action(msg: Float32MultiArray) -> None:
-            self._on_action(entry, msg)
+            self._on_action(rec, msg)
 
         events = SubscriptionEventCallbacks(liveliness=guarded(self, on_liveliness))
-        entry.subscriptions = [
-            self.create_subscription(String, topics.policy_topic(name, "description"),
-                                     guarded(self, on_description), qos.LATCHED),
-            self.create_subscription(UInt8MultiArray, topics.policy_topic(name, "weights"),
-                                     guarded(self, on_weights), qos.LATCHED),
-            self.create_subscription(Float32MultiArray, topics.policy_topic(name, "action"),
-                                     guarded(self, on_action),
-                                     qos.action_subscription(self.liveliness_lease_s),
-                                     event_callbacks=events),
-        ]
+        self.subscriptions_of[name] = {
+            "weights": self.create_subscription(
+                UInt8MultiArray, topics.policy_topic(name, "weights"), guarded(self, on_weights),
+                qos.LATCHED),
+            "action": self.create_subscription(
+                Float32MultiArray, topics.policy_topic(name, "action"), guarded(self, on_action),
+                qos.action_subscription(self.liveliness_lease_s), event_callbacks=events),
+        }
+        self._subscribe_description(rec)
         self.get_logger().info(f"discovered policy {name}")
 
-    def _remove_entry(self, entry: PolicyEntry, why: str) -> None:
-        for sub in entry.subscriptions:
+    def _subscribe_description(self, rec: PolicyRecord) -> None:
+        """(Re)subscribe to the latched description: a new subscription receives the latest one
+        of every live publisher, i.e. the serving process's."""
+        subs = self.subscriptions_of[rec.name]
+        if "description" in subs:
+            self.destroy_subscription(subs.pop("description"))
+
+        def on_description(msg: String) -> None:
+            self._on_description(rec, msg)
+
+        subs["description"] = self.create_subscription(
+            String, topics.policy_topic(rec.name, "description"),
+            guarded(self, on_description), qos.LATCHED)
+
+    def _remove_entry(self, rec: PolicyRecord, why: str) -> None:
+        for sub in self.subscriptions_of.pop(rec.name).values():
             self.destroy_subscription(sub)
-        del self.entries[entry.name]
-        self.get_logger().info(f"policy {entry.name} {why}")
+        self.registry.remove(rec.name)
+        self._resets_logged.pop(rec.name, None)
+        self.get_logger().info(f"policy {rec.name} {why}")
 
-    def _on_liveliness(self, entry: PolicyEntry, info: QoSLivelinessChangedInfo) -> None:
-        entry.alive_count = int(info.alive_count)
-        self._publish_policies()
+    def _log_reset(self, rec: PolicyRecord) -> None:
+        if rec.resets > self._resets_logged.get(rec.name, 0):
+            self._resets_logged[rec.name] = rec.resets
+            self.get_logger().info(f"policy {rec.name}: {rec.reset_reason}; not usable until "
+                                   "its current description arrives")
 
-    def _on_description(self, entry: PolicyEntry, msg: String) -> None:
+    def _on_liveliness(self, rec: PolicyRecord, info: QoSLivelinessChangedInfo) -> None:
+        rec.on_liveliness(int(info.alive_count), int(info.not_alive_count),
+                          int(info.alive_count_change))
+        self._log_reset(rec)
+        self._publish_policies(time.monotonic())
+
+    def _on_description(self, rec: PolicyRecord, msg: String) -> None:
         try:
-            desc = parse_json(msg, f"policy {entry.name} description")
-            role, digest = desc.get("role"), desc.get("weights_sha256")
-            if desc.get("name") != entry.name:
-                raise MessageError(f"policy {entry.name} description: names policy "
-                                   f"{desc.get('name')!r}")
-            if role not in ROLE_ORDER:
-                raise MessageError(f"policy {entry.name} description: role {role!r} is not one "
-                                   f"of {list(ROLE_ORDER)}")
-            if not isinstance(digest, str) or len(digest) != 64:
-                raise MessageError(f"policy {entry.name} description: weights_sha256 "
-                                   f"{digest!r} is not a SHA-256 hex digest")
-            if not isinstance(desc.get("metadata"), dict):
-                raise MessageError(f"policy {entry.name} description: no metadata object")
+            desc = PolicyDescription.parse(parse_json(msg, f"policy {rec.name} description"),
+                                           rec.name)
+        except (MessageError, DescriptionError) as exc:
+            self.diag.problem("bad_description", str(exc), values={"policy": rec.name})
+            return
+        rec.on_description(desc)
+        self._try_mirror(rec)
+
+    def _on_weights(self, rec: PolicyRecord, msg: UInt8MultiArray) -> None:
+        try:
+            weights, claimed = parse_weights(msg, self.max_weights_bytes)
         except MessageError as exc:
-            self.diag.problem("bad_description", str(exc), values={"policy": entry.name})
+            rec.refuse_weights(f"policy {rec.name}: {exc}")
+            self.diag.problem("refused_weights", str(rec.refused), ERROR,
+                              values={"policy": rec.name})
+            self._publish_policies(time.monotonic())
             return
-        if entry.digest != digest:
-            entry.refused = None
-        entry.description = desc
-        self._try_mirror(entry)
+        rec.on_weights(weights, claimed)
+        self._try_mirror(rec)
 
-    def _on_weights(self, entry: PolicyEntry, msg: UInt8MultiArray) -> None:
-        try:
-            entry.weights, entry.weights_claimed = parse_weights(msg, self.max_weights_bytes)
-        except MessageError as exc:
-            entry.weights, entry.weights_claimed = None, None
-            entry.refused = f"policy {entry.name}: {exc}"
-            self.diag.problem("refused_weights", entry.refused, ERROR,
-                              values={"policy": entry.name})
-            self._publish_policies()
-            return
-        entry.refused = None
-        self._try_mirror(entry)
+    def _decode(self, weights: bytes, metadata: Mapping[str, Any],
+                what: str) -> tuple[str, Any]:
+        from contingency_ros.checkpoint import decode_checkpoint
 
-    def _try_mirror(self, entry: PolicyEntry) -> None:
-        from contingency_ros.checkpoint import CheckpointError, decode_checkpoint
+        ckpt = decode_checkpoint(weights, json.dumps(metadata), self.scenario,
+                                 self.allow_other_scenario, what)
+        return ckpt.digest, ckpt.policy()
 
-        digest = entry.digest
-        if (digest is None or entry.weights is None or entry.mirror_digest == digest
-                or entry.refused is not None):
-            self._publish_policies()
-            return
-        if entry.weights_claimed is not None and entry.weights_claimed != digest:
-            # Weights of another checkpoint than the description (a reload in flight).
-            self._publish_policies()
-            return
-        assert entry.description is not None
-        try:
-            ckpt = decode_checkpoint(entry.weights, json.dumps(entry.description["metadata"]),
-                                     self.scenario, self.allow_other_scenario,
-                                     f"policy {entry.name}")
-            if ckpt.digest != digest:
-                raise CheckpointError(f"policy {entry.name}: metadata digest {ckpt.digest[:12]}"
-                                      f"... differs from the description's {digest[:12]}...")
-        except CheckpointError as exc:
-            entry.refused = str(exc)
-            self.diag.problem("refused_weights", str(exc), ERROR, values={"policy": entry.name})
-        else:
-            entry.mirror, entry.mirror_digest = ckpt.policy(), digest
-            self.get_logger().info(f"mirrored policy {entry.name} ({entry.role}), weights "
-                                   f"{digest[:12]}...")
-        self._publish_policies()
+    def _try_mirror(self, rec: PolicyRecord) -> None:
+        if rec.mirror_due():
+            ok, text = rec.build_mirror(self._decode)
+            if ok:
+                self.get_logger().info(f"mirrored policy {rec.name} ({rec.role}), weights "
+                                       f"{text[:12]}..., instance {rec.instance}")
+            else:
+                self.diag.problem("refused_weights", text, ERROR, values={"policy": rec.name})
+        self._publish_policies(time.monotonic())
 
-    def ordered_usable(self) -> list[PolicyEntry]:
-        return sorted((e for e in self.entries.values() if e.usable),
-                      key=lambda e: (ROLE_ORDER.get(e.role, 9), e.name))
+    def ordered_usable(self) -> list[PolicyRecord]:
+        return self.registry.usable(time.monotonic())
 
-    def _publish_policies(self) -> None:
-        for e in self.entries.values():
-            alive = e.alive
-            if e.was_alive and not alive:
-                self.diag.problem("policy_lost", f"policy {e.name}: action publisher lost "
-                                  "liveliness and no action since; dropped",
-                                  values={"policy": e.name})
-            e.was_alive = alive
-        listing = [{"name": e.name, "role": e.role, "weights_sha256": e.digest,
-                    "state": e.state(), "alive": e.alive, "reason": e.refused,
-                    "advertised_wall_s": (e.description or {}).get("since_wall_s")}
-                   for e in sorted(self.entries.values(), key=lambda e: e.name)]
-        usable = [e.name for e in self.ordered_usable()]
-        text = json.dumps({"usable": usable, "policies": listing}, sort_keys=True)
+    def _publish_policies(self, now: float) -> None:
+        for rec in self.registry.lost(now):
+            self.diag.problem("policy_lost", f"policy {rec.name}: action publisher lost "
+                              "liveliness and no action since; dropped",
+                              values={"policy": rec.name})
+        listing = self.registry.listing(now)
+        text = json.dumps(listing, sort_keys=True)
         if text != self._published_policies:
             self._published_policies = text
-            payload = json.loads(text)
-            payload["wall_time_s"] = time.time()
-            self.pub_policies.publish(json_msg(payload))
-            self.get_logger().info(f"usable policies: {usable or 'none (fallback)'}")
+            listing["wall_time_s"] = time.time()
+            self.pub_policies.publish(json_msg(listing))
+            if listing["usable"] != self._logged_usable:
+                self._logged_usable = listing["usable"]
+                self.get_logger().info(f"usable policies: "
+                                       f"{listing['usable'] or 'none (fallback)'}")
 
-    def _on_action(self, entry: PolicyEntry, msg: Float32MultiArray) -> None:
+    def _on_action(self, rec: PolicyRecord, msg: Float32MultiArray) -> None:
         try:
             served = parse_action(msg, self.sim.n_actions)
         except MessageError as exc:
-            self.diag.problem("bad_action", f"policy {entry.name}: {exc}",
-                              values={"policy": entry.name})
+            self.diag.problem("bad_action", f"policy {rec.name}: {exc}",
+                              values={"policy": rec.name})
             return
-        _bounded_put(entry.actions, served.label, served)
-        entry.active_until = time.monotonic() + self.liveliness_lease_s
+        resets = rec.resets
+        rec.on_action(served.digest, served.instance, time.monotonic())
+        if rec.resets != resets:
+            self._log_reset(rec)
+            self._publish_policies(time.monotonic())
+        _bounded_put(rec.actions, served.label, served)
         p = self.pending
-        if p is not None and p.chosen is entry and p.scene.label == served.label:
+        if p is not None and p.chosen is not None and p.chosen.record is rec \
+                and p.scene.label == served.label:
             self._finish(served)
 
     # ---------------------------------------------------------------------- episodes, scenes
@@ -475,8 +440,9 @@ class PlannerNode(Node):
         if self.pending is not None:
             self._finish(None)
         self.last_label, self.last_stamp_ns = scene.label, scene.stamp_ns
-        used = self.ordered_usable()
-        policies = [e.mirror for e in used if e.mirror is not None]
+        records = self.registry.usable(received)
+        used = [Planned(r, r.name, r.role, str(r.mirror_digest), r.instance) for r in records]
+        policies = [r.mirror for r in records]
         step = self.controller.act(scene.scene, policies=policies or [self.fallback])
         _bounded_put(self.scene_obs, scene.label, self.perception.observation(scene.scene))
         self._check_observation(scene.label)
@@ -487,8 +453,8 @@ class PlannerNode(Node):
             self.diag.problem("no_usable_policy", f"decision {scene.label}: no usable policy; "
                               "safe fallback drives", ERROR)
             self._finish(None)
-        elif scene.label in chosen.actions:
-            self._finish(chosen.actions[scene.label])
+        elif scene.label in chosen.record.actions:
+            self._finish(chosen.record.actions[scene.label])
 
     def _finish(self, served: ServedAction | None) -> None:
         p = self.pending
@@ -502,8 +468,9 @@ class PlannerNode(Node):
         elif served is None:
             source, reason = "mirror", (
                 f"no action from {p.chosen.name} within {self.action_deadline_s * 1e3:g} ms")
-        elif served.digest is not None and served.digest != p.chosen.mirror_digest:
-            source, reason = "mirror", f"{p.chosen.name} served with weights not yet mirrored"
+        elif (distrust := served_distrust(served.digest, served.instance, p.chosen.digest,
+                                          p.chosen.instance)) is not None:
+            source, reason = "mirror", f"{p.chosen.name} {distrust}"
         elif self._check_observation(label) is False:
             source, reason = "mirror", f"{p.chosen.name} acted on a wrong observation"
         elif not np.array_equal(p.step.observation[0], self.scene_obs[label][0]):
@@ -524,7 +491,8 @@ class PlannerNode(Node):
         payload: dict[str, Any] = {
             "label": str(label), "episode": label.episode, "decision": label.decision,
             "planner_seed": self.seed, "stamp_s": p.scene.stamp_ns / 1e9,
-            "policies": [{"name": e.name, "role": e.role, "weights_sha256": e.mirror_digest,
+            "policies": [{"name": e.name, "role": e.role, "weights_sha256": e.digest,
+                          "instance": e.instance,
                           "collision_rate": float(d.collision_rate[i]),
                           "clear_decisions": round(float(d.clear_decisions[i]), 3)}
                          for i, e in enumerate(p.used)],
@@ -552,10 +520,7 @@ class PlannerNode(Node):
         wake = min(self.next_poll, self.next_summary)
         if self.pending is not None:
             wake = min(wake, self.pending.deadline)
-        for e in self.entries.values():
-            if e.was_alive and e.alive_count == 0:     # alive only by its recent actions
-                wake = min(wake, e.active_until)
-        return wake - now
+        return min(wake, self.registry.next_expiry(now)) - now
 
     def on_wake(self) -> None:
         now = time.monotonic()
@@ -564,9 +529,13 @@ class PlannerNode(Node):
         if now >= self.next_poll:
             self.next_poll = now + self.graph_poll_period_s
             self._poll_graph()
-        elif any(e.was_alive and e.alive_count == 0 and now >= e.active_until
-                 for e in self.entries.values()):
-            self._publish_policies()
+        elif any(r.was_alive and not r.alive(now) for r in self.registry.records.values()):
+            self._publish_policies(now)
+        for rec in list(self.registry.records.values()):
+            if rec.take_resync():
+                # Not from the callback that reset it: a subscription is not destroyed while
+                # the executor may be dispatching to it.
+                self._subscribe_description(rec)
         if now >= self.next_summary:
             self.next_summary = now + self.diagnostics_period_s
             usable = [e.name for e in self.ordered_usable()]

@@ -2,9 +2,12 @@
 
 For every /sim/observation it publishes ``[action_index, q_0..q_5]`` on /policy/<name>/action
 with the observation's label. It advertises itself on latched topics: /policy/<name>/description
-(JSON: name, role, checkpoint, metadata, weights digest) and /policy/<name>/weights (the
-safetensors bytes), so that a planner can mirror it for rollouts. The action publisher carries
-AUTOMATIC liveliness with a short lease, so a SIGKILLed node is noticed within a second.
+(JSON: name, role, checkpoint, metadata, weights digest, instance) and /policy/<name>/weights
+(the safetensors bytes), so that a planner can mirror it for rollouts. ``instance`` is drawn
+once per process and every action carries it beside the weights digest: a planner can then
+tell a restarted node (same name, maybe other weights) from the one it mirrored. The action
+publisher carries AUTOMATIC liveliness with a short lease, so a SIGKILLed node is noticed within
+a second.
 
 Setting the ``checkpoint`` parameter at run time reloads: a file that fails to load (unreadable,
 tampered, other observation layout or scenario) is refused with the loader's reason, and the
@@ -13,6 +16,7 @@ policy already loaded keeps serving.
 
 from __future__ import annotations
 
+import secrets
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -103,6 +107,7 @@ class PolicyNode(Node):
         if not self.role:
             self.role = self.loaded.checkpoint.role
         self._pending: Loaded | None = None
+        self.instance = secrets.token_hex(8)     # this process, for the planner's registry
         self.diag = Diagnostics(self)
         name = self.policy_name
         self.pub_action = self.create_publisher(
@@ -123,7 +128,8 @@ class PolicyNode(Node):
         self.reloads = 0
         self.next_summary = 0.0
         # The first serialisation of a type costs tens of ms: not in the first decision.
-        serialize_message(action_msg(Label(0, 0), 0, np.zeros(self.n_actions, np.float32), ""))
+        serialize_message(action_msg(Label(0, 0), 0, np.zeros(self.n_actions, np.float32), "",
+                                     self.instance))
         self._advertise()
 
     # ----------------------------------------------------------------------- parameters
@@ -187,10 +193,11 @@ class PolicyNode(Node):
             "name": self.policy_name, "role": self.role, "checkpoint": str(self.loaded.path),
             "weights_sha256": ck.digest, "weights_bytes": len(self.loaded.weights),
             "metadata": ck.metadata, "node": self.get_fully_qualified_name(),
-            "since_wall_s": time.time()}))
+            "instance": self.instance, "since_wall_s": time.time()}))
         self.pub_weights.publish(weights_msg(self.loaded.weights, ck.digest))
         self.get_logger().info(f"serving {self.policy_name} ({self.role}) from "
-                               f"{self.loaded.path}, weights {ck.digest[:12]}...")
+                               f"{self.loaded.path}, weights {ck.digest[:12]}..., instance "
+                               f"{self.instance}")
 
     # ---------------------------------------------------------------------- observations
     def _on_episode(self, msg: String) -> None:
@@ -216,7 +223,7 @@ class PolicyNode(Node):
         self.last_label = label
         q = self.loaded.policy.q_values(obs)[0]
         self.pub_action.publish(action_msg(label, int(np.argmax(q)), q,
-                                           self.loaded.checkpoint.digest))
+                                           self.loaded.checkpoint.digest, self.instance))
         self.served += 1
 
     # ------------------------------------------------------------------------- the loop
@@ -229,6 +236,7 @@ class PolicyNode(Node):
             self.next_summary = now + self.diagnostics_period_s
             self.diag.summary(OK, f"serving {self.policy_name}", {
                 "role": self.role, "checkpoint": str(self.loaded.path),
-                "weights_sha256": self.loaded.checkpoint.digest, "served": self.served,
+                "weights_sha256": self.loaded.checkpoint.digest, "instance": self.instance,
+                "served": self.served,
                 "reloads": self.reloads, "last_label": str(self.last_label or "")})
 

@@ -9,18 +9,22 @@
 #
 # Idempotent: does nothing (~0.1 s) when the stamp of the inputs' hash exists and the messages
 # import. FORCE=1 rebuilds anyway. Needs .venv (scripts/setup_env.sh makes it and calls this).
+#
+# `build_msgs.sh VENV` builds into another existing venv instead (scripts/install.sh does).
 set -euo pipefail
 SELF=$(cd "$(dirname "$0")" && pwd)/$(basename "$0")
+[ -z "${1:-}" ] || [ -d "$1" ] || { echo "build_msgs.sh: error: no venv $1" >&2; exit 1; }
+VENV=$(if [ -n "${1:-}" ]; then cd "$1" && pwd; fi)
 cd "$(dirname "$SELF")/.."
 ROOT=$(pwd)
-VENV=$ROOT/.venv
+VENV=${VENV:-$ROOT/.venv}
 PY=$VENV/bin/python
 PKG=contingency_msgs
 BUILD=$VENV/build/$PKG      # under .venv: ignored by git, and goes away with the venv
 
 die() { echo "build_msgs.sh: error: $*" >&2; exit 1; }
 
-[ -x "$PY" ] || die "no $PY: run bash scripts/setup_env.sh first"
+[ -x "$PY" ] || die "no $PY: run bash scripts/setup_env.sh first (or python3.11 -m venv $VENV)"
 [ -f "$PKG/CMakeLists.txt" ] || die "no $ROOT/$PKG/CMakeLists.txt"
 
 # Everything that decides the build: the package's sources (names included, so an added or
@@ -92,7 +96,7 @@ have_wheels() {
   "$PY" -c "import ament_package, catkin_pkg" 2>/dev/null
 }
 if ! have_wheels; then
-  echo "build_msgs.sh: installing the ament/rosidl CMake packages into .venv..." >&2
+  echo "build_msgs.sh: installing the ament/rosidl CMake packages into $VENV..." >&2
   log=$(mktemp)
   if ! "$PY" -m pip install -q "${WHEELS[@]}" >"$log" 2>&1; then
     grep -v 'is ignored' "$log" >&2 || true
@@ -144,7 +148,7 @@ run_step() {    # name, command...: quiet unless it fails
     die "$name of $PKG failed (last lines above; full log: $logs/$name.log)"
   fi
 }
-echo "build_msgs.sh: building $PKG into .venv (10-20 s)..." >&2
+echo "build_msgs.sh: building $PKG into $VENV (10-20 s)..." >&2
 run_step configure cmake -S "$ROOT/$PKG" -B "$BUILD" -G Ninja -DCMAKE_BUILD_TYPE=Release \
   -DCMAKE_INSTALL_PREFIX="$VENV" -DBUILD_TESTING=OFF -DPython3_EXECUTABLE="$VENV/bin/python3" \
   '-DCMAKE_INSTALL_RPATH=$ORIGIN;$ORIGIN/../../..'
@@ -178,4 +182,4 @@ done
 err=$(check_import 2>&1) || die "built and installed $PKG, but it does not import: $err"
 rm -f "$VENV"/.msgs-built-*
 touch "$VENV/.msgs-built-$(inputs_hash)"
-echo "build_msgs.sh: $PKG installed into .venv" >&2
+echo "build_msgs.sh: $PKG installed into $VENV" >&2

@@ -15,6 +15,12 @@ within ``command_timeout_s`` (wall) it applies the safe fallback (``SafeFallback
 counts a fallback decision. ``realtime`` steps at ``realtime_rate_hz``: the command for the
 current decision if it arrived, else the previous command holds (a late command); with no
 command in the episode yet, or none for ``command_timeout_s``, the fallback.
+
+Start: with ``autostart`` the episodes start once the planner is connected and lists at least
+``min_usable_policies`` usable policies on its latched /planner/policies (their nodes subscribed
+to /sim/observation); a /sim/start call starts them without waiting for policies. With
+``wait_for_recorder`` set, neither starts them before that recorder node subscribes to every
+per-decision topic. The rules are ``contingency_ros.ros.readiness.StartGate``'s.
 """
 
 from __future__ import annotations
@@ -51,10 +57,18 @@ from contingency_ros.ros.convert import (
     observation_msg,
     odom_msg,
     parse_command,
+    parse_json,
     time_msg,
     time_ns,
 )
 from contingency_ros.ros.diagnostics import OK, WARN, Diagnostics
+from contingency_ros.ros.readiness import (
+    GraphSnapshot,
+    PlannerPoliciesError,
+    StartGate,
+    node_matches,
+    usable_policies,
+)
 from contingency_ros.ros.runtime import (
     declare,
     describe,
@@ -68,6 +82,7 @@ from contingency_ros.simulator import SimState, Simulator
 MODES = ("lockstep", "realtime")
 SIM_TIME_START_NS = 1_000_000_000   # sim time starts at 1 s: a zero stamp reads as "unset"
 TICK_SLEEP_S = 0.002                # realtime: how early the loop wakes before a tick
+GATE_POLL_S = 0.05                  # before the start: how often the graph is looked at
 
 
 class SimNode(Node):
@@ -93,11 +108,25 @@ class SimNode(Node):
         self.pub_odom = self.create_publisher(Odometry, topics.EGO_ODOM, qos.STATE)
         self.pub_markers = self.create_publisher(MarkerArray, topics.MARKERS, qos.MARKERS)
         self.pub_episode = self.create_publisher(String, topics.EPISODE, qos.EPISODE)
-        self.create_subscription(AccelStamped, topics.COMMAND, guarded(self, self._on_command),
-                                 qos.STATE)
+        self.sub_command = self.create_subscription(
+            AccelStamped, topics.COMMAND, guarded(self, self._on_command), qos.STATE)
+        self.create_subscription(String, topics.PLANNER_POLICIES,
+                                 guarded(self, self._on_planner_policies), qos.LATCHED)
         self.create_service(Trigger, topics.SIM_START, guarded(self, self._on_start_request))
         # Ranges and read-only flags are enforced by rclpy; accepted changes apply here.
         self.add_post_set_parameters_callback(self._apply_change)
+
+        sim_topics = [topics.CLOCK, topics.SCENE, topics.OBSERVATION, topics.EGO_ODOM,
+                      topics.EPISODE]
+        if self.publish_ground_truth:
+            sim_topics.append(topics.GROUND_TRUTH)
+        if self.marker_period_s > 0.0:
+            sim_topics.append(topics.MARKERS)
+        self.gate = StartGate(self.autostart, self.min_usable_policies, self.wait_for_recorder,
+                              sim_topics, self.wait_for_recorder_topics)
+        self.planner_usable: tuple[str, ...] | None = None   # latest /planner/policies
+        self.next_gate_poll = 0.0
+        self.logged_wait = ""
 
         self.sim_ns = SIM_TIME_START_NS
         self.started = False
@@ -123,9 +152,12 @@ class SimNode(Node):
         self.next_summary = 0.0
         self.perception_rng: np.random.Generator | None = None
         self._warm_up()
-        self.get_logger().info(
-            f"{self.mode} mode, seed {self.seed}, episodes {self.episodes or 'unlimited'}, "
-            f"{'autostart' if self.autostart else f'waiting for {topics.SIM_START}'}")
+        start = (f"autostart with {self.min_usable_policies} usable policies"
+                 if self.autostart else f"waiting for {topics.SIM_START}")
+        if self.wait_for_recorder:
+            start += f", once {self.wait_for_recorder} records"
+        self.get_logger().info(f"{self.mode} mode, seed {self.seed}, episodes "
+                               f"{self.episodes or 'unlimited'}, {start}")
 
     def _warm_up(self) -> None:
         """The first step, observation and serialisation of each type cost tens of ms: pay
@@ -171,8 +203,26 @@ class SimNode(Node):
             "Wall seconds between /sim/markers messages; 0 = no markers.",
             float_range=(0.0, 3600.0)))
         self.autostart: bool = declare(self, "autostart", True, describe(
-            "Start the episodes once a planner publishes /planner/command; false = wait for a "
-            f"call of {topics.SIM_START} (std_srvs/Trigger).", read_only=True))
+            "Start the episodes once a planner is connected and lists min_usable_policies "
+            f"usable policies on {topics.PLANNER_POLICIES}; false = wait for a call of "
+            f"{topics.SIM_START} (std_srvs/Trigger), which starts them whatever the policies.",
+            read_only=True))
+        self.min_usable_policies: int = declare(self, "min_usable_policies", 1, describe(
+            f"autostart: usable policies the planner must list on {topics.PLANNER_POLICIES} "
+            f"(each with its node subscribed to {topics.OBSERVATION}) before the first "
+            "episode; 0 = start as soon as a planner is connected.", read_only=True,
+            int_range=(0, 1000)))
+        self.wait_for_recorder: str = declare(self, "wait_for_recorder", "", describe(
+            "Name of a recorder node (e.g. recorder_node; /ns/name for one namespace only): "
+            "no episode starts, by autostart or /sim/start, before it subscribes to every "
+            "per-decision topic (wait_for_recorder_topics). Empty = do not wait.",
+            read_only=True))
+        recorder_topics = self.declare_parameter(
+            "wait_for_recorder_topics", Parameter.Type.STRING_ARRAY, describe(
+                "With wait_for_recorder: the topics it must subscribe to. Unset or empty = the "
+                "sim's own topics, /planner/command, /planner/decision and the action topic of "
+                "every policy the planner lists as usable.", read_only=True)).value
+        self.wait_for_recorder_topics: list[str] = [t for t in (recorder_topics or []) if t]
         self.publish_ground_truth: bool = declare(self, "ground_truth", True, describe(
             f"Publish the hidden truth (mu, desired speeds, exact states) on "
             f"{topics.GROUND_TRUTH} for the recorder and the evaluation; the planner never "
@@ -194,10 +244,51 @@ class SimNode(Node):
                           response: Trigger.Response) -> Trigger.Response:
         if self.started:
             response.success, response.message = False, "episodes are already running"
-        else:
-            self._start()
-            response.success, response.message = True, f"started ({self.mode})"
+            return response
+        self.gate.request()
+        self._poll_gate(time.monotonic())
+        response.success = True
+        response.message = (f"started ({self.mode})" if self.started else
+                            f"start requested; waiting for {self.gate.waiting_for}")
         return response
+
+    def _on_planner_policies(self, msg: String) -> None:
+        try:
+            self.planner_usable = usable_policies(parse_json(msg, "planner policies"))
+        except (MessageError, PlannerPoliciesError) as exc:
+            self.diag.problem("bad_planner_policies", str(exc))
+
+    def _graph_snapshot(self) -> GraphSnapshot:
+        """What the start depends on, from this node's view of the graph."""
+        planner = (self.sub_command.get_publisher_count() > 0
+                   and self.pub_scene.get_subscription_count() > 0)
+        usable = (self.planner_usable if self.count_publishers(topics.PLANNER_POLICIES) > 0
+                  else None)
+        observing: set[str] = set()
+        if usable:
+            readers = {(i.node_namespace, i.node_name)
+                       for i in self.get_subscriptions_info_by_topic(topics.OBSERVATION)}
+            for name in usable:
+                writers = self.get_publishers_info_by_topic(topics.policy_topic(name, "action"))
+                if any((i.node_namespace, i.node_name) in readers for i in writers):
+                    observing.add(name)
+        recorded = {t for t in self.gate.recorder_topics(usable)
+                    if any(node_matches(self.wait_for_recorder, i.node_namespace, i.node_name)
+                           for i in self.get_subscriptions_info_by_topic(t))}
+        return GraphSnapshot(planner, usable, frozenset(observing), frozenset(recorded))
+
+    def _poll_gate(self, now: float) -> None:
+        self.next_gate_poll = now + GATE_POLL_S
+        snapshot = (self._graph_snapshot() if self.gate.needs_graph
+                    else GraphSnapshot(planner_connected=False, usable=None))
+        if self.gate.poll(now, snapshot):
+            listed = ", ".join(self.planner_usable or ()) or "none"
+            self.get_logger().info(f"starting the episodes (the planner lists usable policies: "
+                                   f"{listed})")
+            self._start()
+        elif self.gate.waiting_for != self.logged_wait:
+            self.logged_wait = self.gate.waiting_for
+            self.get_logger().info(f"waiting for {self.gate.waiting_for}")
 
     def _start(self) -> None:
         self.started = True
@@ -331,8 +422,8 @@ class SimNode(Node):
 
     def on_wake(self) -> None:
         now = time.monotonic()
-        if not self.started and self.autostart and self.count_publishers(topics.COMMAND) > 0:
-            self._start()
+        if not self.started and now >= self.next_gate_poll:
+            self._poll_gate(now)
         if self.state is not None:
             if self.mode == "lockstep":
                 self._lockstep(now)
@@ -397,6 +488,7 @@ class SimNode(Node):
             values["tick_lateness_ms"] = ",".join(f"{x:.3f}" for x in lateness[:200])
             values["skipped_ticks"] = self.skipped_ticks
         level = WARN if self.fallback_decisions else OK
-        text = ("waiting to start" if not self.started else "done" if self.done
+        waiting = f": waiting for {self.gate.waiting_for}" if self.gate.waiting_for else ""
+        text = (f"waiting to start{waiting}" if not self.started else "done" if self.done
                 else f"running episode {self.episode}")
         self.diag.summary(level, text, values)

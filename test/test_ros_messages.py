@@ -187,7 +187,15 @@ def test_observation_and_action_round_trip_and_validation(sim: Simulator) -> Non
     q = np.arange(6, dtype=np.float32)
     served = parse_action(action_msg(Label(1, 2), 5, q, "ab" * 32), 6)
     assert (served.label, served.action, served.digest) == (Label(1, 2), 5, "ab" * 32)
+    assert served.instance is None
     assert np.array_equal(served.q_values, q)
+    # The serving process's instance id: a third dimension of size 1, the layout 1 x 7 x 1.
+    msg = action_msg(Label(1, 2), 5, q, "ab" * 32, "0123abcd")
+    assert [(d.size, d.stride) for d in msg.layout.dim] == [(1, 7), (7, 7), (1, 1)]
+    assert parse_action(msg, 6).instance == "0123abcd"
+    msg.layout.dim[2].label = "instance:" + "x y"
+    with pytest.raises(MessageError, match="instance"):
+        parse_action(msg, 6)
     for index in (6.0, -1.0, 2.5, math.nan):
         msg = action_msg(Label(1, 2), 0, q, "ab" * 32)
         msg.data[0] = index
@@ -305,6 +313,14 @@ def test_node_scripts_and_launch_file_are_installable() -> None:
     tree = ast.parse(launch)
     assert any(isinstance(n, ast.FunctionDef) and n.name == "generate_launch_description"
                for n in tree.body)
-    for exe in ("sim_node", "policy_node", "planner_node", "recorder_node"):
-        assert f'executable="{exe}"' in launch
+    # The launch file starts what the params file lists, as contingency-stack does
+    # (test_ros2_cli.py runs it under the real ros2 launch).
+    assert "stack_nodes(" in launch and 'executable="stack_summary"' in launch
+    from contingency_ros.cli.stack import read_config, stack_nodes
+
+    specs = stack_nodes(read_config(REPO / "config" / "stack.yaml"), True)
+    assert {s.executable for s in specs} == {"sim_node", "policy_node", "planner_node",
+                                             "recorder_node"}
+    for s in specs:
+        assert (REPO / "scripts" / "nodes" / s.executable).exists()
     assert '"config", "stack.yaml"' in launch

@@ -4,7 +4,8 @@ One stack for the module (sim, planner, pi_star, pi1), then, in order: SIGKILL p
 another pi1 with other weights; reload pi_star through its ``checkpoint`` parameter (a good file,
 then a tampered one that must be refused while the old weights keep serving); start a third
 policy; SIGKILL every policy node (the planner's fallback drives); stop the planner (the sim's
-fallback drives and marks the episode).
+fallback drives and marks the episode). ``test_ros_restart.py`` restarts a policy in a lockstep
+stack, where a window of milliseconds holds many decisions.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ import pytest
 
 from contingency_ros.ros.processes import NodeProcess
 from contingency_ros.ros.testing import NodeSet, Probe, write_checkpoints
+from contingency_ros.ros.topics import Label
 
 DOMAIN = 121
 # The DDS participant lease after SIGKILL is 20 s; liveliness must beat it by far. The design
@@ -120,6 +122,7 @@ def test_sigkill_pi1_then_start_another_with_other_weights(stack: Stack) -> None
     t = time.monotonic()
     ds = stack.decisions(5, t)     # commands keep coming, without pi1
     assert all([p["name"] for p in d["policies"]] == ["pi_star"] for d in ds)
+    gone = Label.parse(ds[0]["label"])
 
     stack.start_policy("policy_pi1b", "pi1", "pi1_other", "contingency")
     stack.wait_usable(["pi_star", "pi1"])
@@ -131,6 +134,13 @@ def test_sigkill_pi1_then_start_another_with_other_weights(stack: Stack) -> None
     ds = stack.decisions(5, time.monotonic())
     assert all({p["name"]: p["weights_sha256"] for p in d["policies"]}["pi1"] == new
                for d in ds)
+    # Once the dead pi1 was dropped, no decision planned with its weights again (the new
+    # process's liveliness comes before its description: it must not revive the old entry).
+    old_digest = _digest_of(stack.models, "pi1_rbinit")
+    revived = [d["label"] for _, d in stack.probe.monitor.decisions
+               if Label.parse(d["label"]) > gone
+               and any(p["weights_sha256"] == old_digest for p in d["policies"])]
+    assert not revived, revived
 
 
 def test_checkpoint_parameter_reloads_good_and_refuses_bad(stack: Stack) -> None:

@@ -4,8 +4,10 @@ Starts sim_node, one policy_node per policy section of the parameter file (by de
 from models/pi_star as the optimal policy and pi1 from models/pi1_rbinit as the contingency
 policy), planner_node and, with --bags and an installed recorder_node, the recorder; waits until
 the graph is up (every node subscribed, every policy mirrored by the planner), starts the
-episodes, prints one line per episode and a summary, and stops every node (SIGINT, then SIGKILL
-after a deadline) when done or on Ctrl-C. Exits 1 if a node died, 130 on Ctrl-C.
+episodes (/sim/start; when recording, the sim holds them until the recorder is subscribed to
+every per-decision topic: its ``wait_for_recorder`` parameter), prints one line per episode and
+a summary, and stops every node (SIGINT, then SIGKILL after a deadline) when done or on Ctrl-C.
+Exits 1 if a node died, 130 on Ctrl-C.
 
 Parameters come from one ROS params file (config/stack.yaml: a ``/**`` section for all nodes and
 one section per node name), the same file launch/contingency.launch.py uses; command-line options
@@ -160,8 +162,14 @@ class Stack:
             self.record = False
         self.specs = stack_nodes(config, self.record)
         overrides = parse_set(args.set)
+        # The launcher starts the episodes itself (/sim/start) once every policy it started is
+        # usable; the sim's own rules say the same, should autostart be set back on, and with
+        # a recorder the sim holds the start until the recorder subscribes to every topic.
+        n_policies = sum(spec.executable == "policy_node" for spec in self.specs)
         sim_over: dict[str, Any] = {"seed": args.seed, "episodes": args.episodes,
-                                    "autostart": False}
+                                    "autostart": False, "min_usable_policies": n_policies}
+        if self.record:
+            sim_over["wait_for_recorder"] = "recorder_node"
         if args.mode:
             sim_over["mode"] = args.mode
         self.policy_names: list[str] = []

@@ -28,10 +28,12 @@ from contingency_msgs.msg import PerceivedScene as PerceivedSceneMsg
 from ..geometry import EgoPath
 from ..perception import PerceivedScene, PerceptionError
 from ..simulator import SimState, Simulator
+from .registry import INSTANCE_PATTERN, valid_instance
 from .topics import EGO_FRAME, MAP_FRAME, Label, LabelError
 
 NS_PER_S = 1_000_000_000
 DIGEST_PREFIX = "sha256:"
+INSTANCE_PREFIX = "instance:"
 
 
 class MessageError(ValueError):
@@ -181,16 +183,22 @@ class ServedAction:
     action: int
     q_values: NDArray[np.float32]
     digest: str | None       # weights digest the policy node served with (None: not given)
+    instance: str | None = None   # the serving process's id (None: not given)
 
 
 def action_msg(label: Label, action: int, q_values: NDArray[np.float32],
-               digest: str) -> Float32MultiArray:
+               digest: str, instance: str = "") -> Float32MultiArray:
     """[action_index, q_0..q_{A-1}] as a 1 x (1 + A) array: dim[0].label is the decision label,
-    dim[1].label ``sha256:<digest>`` the weights that computed it."""
+    dim[1].label ``sha256:<digest>`` the weights that computed it and, when given, a third
+    dimension of size 1 (the layout stays 1 x (1 + A) x 1) labels ``instance:<id>`` the
+    process that served it."""
     msg = Float32MultiArray()
     width = 1 + int(q_values.size)
     msg.layout.dim = [MultiArrayDimension(label=str(label), size=1, stride=width),
                       MultiArrayDimension(label=DIGEST_PREFIX + digest, size=width, stride=width)]
+    if instance:
+        msg.layout.dim.append(MultiArrayDimension(label=INSTANCE_PREFIX + instance, size=1,
+                                                  stride=1))
     row = np.empty(width, dtype=np.float32)
     row[0] = action
     row[1:] = q_values.reshape(-1)
@@ -210,10 +218,16 @@ def parse_action(msg: Float32MultiArray, n_actions: int) -> ServedAction:
     a = float(row[0])
     if a != int(a) or not 0 <= int(a) < n_actions:
         raise MessageError(f"action {label}: action index {a} is not one of 0..{n_actions - 1}")
-    digest = None
+    digest = instance = None
     if len(msg.layout.dim) > 1 and msg.layout.dim[1].label.startswith(DIGEST_PREFIX):
         digest = msg.layout.dim[1].label[len(DIGEST_PREFIX):]
-    return ServedAction(label, int(a), row[1:].copy(), digest)
+    if len(msg.layout.dim) > 2 and msg.layout.dim[2].label.startswith(INSTANCE_PREFIX):
+        instance = msg.layout.dim[2].label[len(INSTANCE_PREFIX):]
+        if not valid_instance(instance):
+            shown = instance if len(instance) <= 40 else instance[:40] + "..."
+            raise MessageError(f"action {label}: instance {shown!r} does not match "
+                               f"{INSTANCE_PATTERN}")
+    return ServedAction(label, int(a), row[1:].copy(), digest, instance)
 
 
 # ------------------------------------------------------------------------------- command

@@ -1,0 +1,336 @@
+"""The planner's policy registry: what it knows of each discovered ``/policy/<name>`` and which
+policies are usable. Plain state machines (no rclpy) that take the time as an argument: the
+planner node feeds them what arrives and what the graph shows, and a unit test drives them with a
+fake clock.
+
+A policy is *usable* when
+
+1. its description is **confirmed**: it was received from the process that serves the policy
+   now. Every policy node draws a per-process ``instance`` id that its description and its
+   actions carry;
+2. it is **alive**: its action publisher asserts liveliness (QoS, AUTOMATIC), or it served a
+   valid action of the described instance with the described weights within the lease;
+3. its **mirror** was built from weights whose digest is the confirmed description's.
+
+Why (1): a SIGKILLed node stays in the DDS graph for 20 s, so its record (description, weights,
+mirror) stays too, only "not alive". When a new process starts serving the same name, its action
+publisher's liveliness and its first actions reach the planner before its latched description
+and weights; without (1) the old record was alive again, with the dead process's mirror, and
+planned and commanded with the old weights until the new description arrived. So every sign
+that another process may be serving resets the record (the description is no longer
+confirmed, ``resync_wanted``: the planner subscribes to the latched description again, which
+brings the current one):
+
+- a liveliness event in which a publisher became alive (a new publisher, or an old one back
+  after its lease ran out), after the first event;
+- a publisher of the action topic with a GID not seen before (graph poll);
+- a well-formed action whose ``instance`` is neither the described one nor one retired by a
+  later description.
+
+A reset keeps the mirror: a description that arrives again with the same digest (the same
+process after a liveliness blip, or a restart with the same checkpoint) makes the record usable
+at once; another digest waits for its weights. Served actions are trusted only if their digest
+and instance are those the planner planned with (``served_distrust``).
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections import OrderedDict
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+ROLE_ORDER = {"optimal": 0, "contingency": 1, "other": 2}
+INSTANCE_PATTERN = r"[A-Za-z0-9_-]{1,64}"
+_INSTANCE = re.compile(rf"^{INSTANCE_PATTERN}$")
+_DIGEST = re.compile(r"^[0-9a-f]{64}$")
+
+NO_DESCRIPTION = "no_description"
+NOT_ALIVE = "not_alive"
+REFUSED = "refused"
+WAITING_FOR_WEIGHTS = "waiting_for_weights"
+USABLE = "usable"
+
+# decode(weights, metadata, what) -> (weights digest, policy); raises ValueError with the reason
+Decoder = Callable[[bytes, Mapping[str, Any], str], tuple[str, Any]]
+
+
+class DescriptionError(ValueError):
+    """A policy description is malformed; the text says what and with which value."""
+
+
+def valid_instance(text: object) -> bool:
+    return isinstance(text, str) and bool(_INSTANCE.match(text))
+
+
+@dataclass(frozen=True)
+class PolicyDescription:
+    """A validated ``/policy/<name>/description``."""
+
+    name: str
+    role: str
+    digest: str                   # weights_sha256
+    instance: str | None          # the serving process's id (None: a node that gives none)
+    metadata: Mapping[str, Any]
+    since_wall_s: float | None
+
+    @classmethod
+    def parse(cls, payload: Mapping[str, Any], name: str) -> PolicyDescription:
+        """Validate the JSON object of policy ``name``'s description."""
+        what = f"policy {name} description"
+        role, digest = payload.get("role"), payload.get("weights_sha256")
+        if payload.get("name") != name:
+            raise DescriptionError(f"{what}: names policy {payload.get('name')!r}")
+        if role not in ROLE_ORDER:
+            raise DescriptionError(f"{what}: role {role!r} is not one of {list(ROLE_ORDER)}")
+        if not isinstance(digest, str) or not _DIGEST.match(digest):
+            raise DescriptionError(f"{what}: weights_sha256 {digest!r} is not a SHA-256 hex "
+                                   "digest")
+        metadata = payload.get("metadata")
+        if not isinstance(metadata, dict):
+            raise DescriptionError(f"{what}: no metadata object")
+        instance = payload.get("instance")
+        if instance is not None and not valid_instance(instance):
+            raise DescriptionError(f"{what}: instance {instance!r} does not match "
+                                   f"{INSTANCE_PATTERN}")
+        since = payload.get("since_wall_s")
+        return cls(name, str(role), digest, instance, metadata,
+                   float(since) if isinstance(since, int | float) else None)
+
+
+def served_distrust(served_digest: str | None, served_instance: str | None, digest: str,
+                    instance: str | None) -> str | None:
+    """Why a served action may not be used for a decision planned with the mirror of weights
+    ``digest`` described by process ``instance`` (None: it may)."""
+    if served_digest is None:
+        return "served an action without a weights digest"
+    if served_digest != digest:
+        return (f"served with weights {served_digest[:12]}..., not the mirrored "
+                f"{digest[:12]}...")
+    if instance is not None and served_instance != instance:
+        return (f"served from process {served_instance or '(none given)'}, not the described "
+                f"{instance}")
+    return None
+
+
+class PolicyRecord:
+    """What the planner knows of one ``/policy/<name>``. Times are monotonic seconds."""
+
+    def __init__(self, name: str, lease_s: float) -> None:
+        self.name = name
+        self.lease_s = lease_s
+        self.description: PolicyDescription | None = None   # confirmed: the serving process's
+        self.stale: PolicyDescription | None = None         # the one the last reset invalidated
+        self.weights: bytes | None = None
+        self.weights_claimed: str | None = None
+        self.mirror: Any = None
+        self.mirror_digest: str | None = None
+        self.refused: str | None = None          # why the current checkpoint was refused
+        self.alive_count: int | None = None      # from liveliness events; None until the first
+        self.writers: int | None = None          # alive + not alive, from the same events
+        self.publishers = 0                      # action publishers in the graph (last poll)
+        self.gids: set[bytes] | None = None      # every action publisher GID seen
+        # Valid actions of the described process vouch for it until then: a node that is
+        # serving is alive even if a liveliness assertion got lost on a starved machine.
+        self.active_until = -math.inf
+        self.retired: set[str] = set()           # instances a later description replaced
+        self.strangers: set[str] = set()         # instances seen in actions, not described
+        self.reset_reason: str | None = None
+        self.resets = 0
+        self.resync_wanted = False
+        self.was_alive = False                   # as last reported (``PolicyRegistry.lost``)
+        self.actions: OrderedDict[Any, Any] = OrderedDict()   # the node's served actions
+
+    # --------------------------------------------------------------------------- state
+    @property
+    def role(self) -> str:
+        d = self.description or self.stale
+        return d.role if d is not None else ""
+
+    @property
+    def digest(self) -> str | None:
+        return self.description.digest if self.description is not None else None
+
+    @property
+    def instance(self) -> str | None:
+        return self.description.instance if self.description is not None else None
+
+    def alive(self, now: float) -> bool:
+        if now < self.active_until:
+            return True
+        return self.alive_count > 0 if self.alive_count is not None else self.publishers > 0
+
+    def alive_only_by_actions(self, now: float) -> bool:
+        return self.alive_count == 0 and now < self.active_until
+
+    def state(self, now: float) -> str:
+        if self.description is None:
+            return NO_DESCRIPTION
+        if not self.alive(now):
+            return NOT_ALIVE
+        if self.refused is not None:
+            return REFUSED
+        if self.mirror is None or self.mirror_digest != self.description.digest:
+            return WAITING_FOR_WEIGHTS
+        return USABLE
+
+    def usable(self, now: float) -> bool:
+        return self.state(now) == USABLE
+
+    @property
+    def reason(self) -> str | None:
+        """Why it is not usable, where there is more to say than its state."""
+        if self.refused is not None:
+            return self.refused
+        return self.reset_reason if self.description is None else None
+
+    # -------------------------------------------------------------------------- events
+    def reset(self, why: str) -> None:
+        """Another process may be serving: the description is no longer confirmed until one
+        arrives again (``resync_wanted``: the caller re-subscribes to the latched one)."""
+        if self.description is not None:
+            self.stale = self.description
+        self.description = None
+        self.refused = None
+        self.active_until = -math.inf
+        self.reset_reason = why
+        self.resets += 1
+        self.resync_wanted = True
+
+    def take_resync(self) -> bool:
+        wanted, self.resync_wanted = self.resync_wanted, False
+        return wanted
+
+    def on_description(self, desc: PolicyDescription) -> None:
+        """A description arrived: it is the serving process's (the newest wins); every other
+        instance seen so far is retired, so that its stray actions reset nothing."""
+        previous = self.description or self.stale
+        for d in (self.description, self.stale):
+            if d is not None and d.instance is not None and d.instance != desc.instance:
+                self.retired.add(d.instance)
+        self.retired |= self.strangers - {desc.instance}
+        self.strangers.clear()
+        if desc.instance is not None:
+            self.retired.discard(desc.instance)
+        if previous is None or previous.digest != desc.digest:
+            self.refused = None
+        self.description, self.stale, self.reset_reason = desc, None, None
+
+    def on_weights(self, weights: bytes, claimed: str | None) -> None:
+        self.weights, self.weights_claimed = weights, claimed
+        self.refused = None
+
+    def refuse_weights(self, reason: str) -> None:
+        self.weights = self.weights_claimed = None
+        self.refused = reason
+
+    def on_action(self, digest: str | None, instance: str | None, now: float) -> bool:
+        """A well-formed action arrived. True if it comes from the described process with the
+        described weights (only such an action vouches for the node being alive)."""
+        d = self.description
+        if instance is not None and (d is None or instance != d.instance) \
+                and instance not in self.retired:
+            self.strangers.add(instance)
+            if d is not None:
+                self.reset(f"actions from another process (instance {instance}) than the "
+                           f"described {d.instance}")
+            return False
+        if d is None or instance != d.instance or digest != d.digest:
+            return False
+        self.active_until = now + self.lease_s
+        return True
+
+    def on_liveliness(self, alive_count: int, not_alive_count: int, alive_change: int) -> None:
+        """A QoS liveliness-changed event of the action subscription."""
+        writers = alive_count + not_alive_count
+        first = self.alive_count is None
+        grew = alive_change > 0 or (self.writers is not None and writers > self.writers)
+        self.alive_count, self.writers = alive_count, writers
+        if not first and grew and self.description is not None:
+            self.reset("a publisher of its actions became alive (a new or restarted process?)")
+
+    def on_publishers(self, gids: Iterable[bytes]) -> None:
+        """The action topic's publishers in the graph now (their GIDs)."""
+        current = set(gids)
+        self.publishers = len(current)
+        if self.gids is None:
+            self.gids = current
+            return
+        new = current - self.gids
+        self.gids |= current
+        if new and self.description is not None:
+            self.reset("a new publisher of its actions appeared in the graph")
+
+    def mirror_due(self) -> bool:
+        """Whether weights wait to be mirrored for the confirmed description."""
+        d = self.description
+        return (d is not None and self.weights is not None and self.refused is None
+                and self.mirror_digest != d.digest
+                and (self.weights_claimed is None or self.weights_claimed == d.digest))
+
+    def build_mirror(self, decode: Decoder) -> tuple[bool, str]:
+        """Mirror the weights for the confirmed description (``mirror_due`` first). (True,
+        digest) once mirrored, (False, reason) when refused."""
+        d = self.description
+        assert d is not None and self.weights is not None
+        try:
+            digest, policy = decode(self.weights, d.metadata, f"policy {self.name}")
+            if digest != d.digest:
+                raise ValueError(f"policy {self.name}: metadata digest {digest[:12]}... differs "
+                                 f"from the description's {d.digest[:12]}...")
+        except ValueError as exc:
+            self.refused = str(exc)
+            return False, self.refused
+        self.mirror, self.mirror_digest = policy, digest
+        return True, digest
+
+
+class PolicyRegistry:
+    """Every discovered policy's record, and the usable ones in planning order (optimal,
+    contingency, other; ties by name)."""
+
+    def __init__(self, lease_s: float, decode: Decoder) -> None:
+        self.lease_s = lease_s
+        self.decode = decode
+        self.records: dict[str, PolicyRecord] = {}
+
+    def __contains__(self, name: str) -> bool:
+        return name in self.records
+
+    def add(self, name: str) -> PolicyRecord:
+        rec = self.records[name] = PolicyRecord(name, self.lease_s)
+        return rec
+
+    def remove(self, name: str) -> None:
+        del self.records[name]
+
+    def usable(self, now: float) -> list[PolicyRecord]:
+        return sorted((r for r in self.records.values() if r.usable(now)),
+                      key=lambda r: (ROLE_ORDER.get(r.role, 9), r.name))
+
+    def lost(self, now: float) -> list[PolicyRecord]:
+        """Records alive when last asked and not now (each reported once)."""
+        out = []
+        for r in self.records.values():
+            alive = r.alive(now)
+            if r.was_alive and not alive:
+                out.append(r)
+            r.was_alive = alive
+        return out
+
+    def next_expiry(self, now: float) -> float:
+        """When the earliest record alive only by its recent actions stops being alive."""
+        return min((r.active_until for r in self.records.values()
+                    if r.alive_only_by_actions(now)), default=math.inf)
+
+    def listing(self, now: float) -> dict[str, Any]:
+        """The planner's /planner/policies payload (without its wall time)."""
+        policies = [{"name": r.name, "role": r.role, "weights_sha256": r.digest,
+                     "instance": r.instance, "state": r.state(now), "alive": r.alive(now),
+                     "reason": r.reason, "resets": r.resets,
+                     "advertised_wall_s": (r.description.since_wall_s
+                                           if r.description is not None else None)}
+                    for r in sorted(self.records.values(), key=lambda r: r.name)]
+        return {"usable": [r.name for r in self.usable(now)], "policies": policies}
