@@ -3,9 +3,10 @@
 
 Where the tools come from: a ROS 2 install when ``ros2`` is on PATH with ROS_DISTRO set (the
 package must then be in it: colcon build and source the install); otherwise the kit in
-``<repo>/../shared/ros2-tools``, installed into a test venv together with a non-editable install
-of this package by ``scripts/install.sh``, as a user installs it (so ``share/contingency_ros``
-and ``lib/contingency_ros/`` exist). The venv is kept in ``.venv/ros2cli-test-venv`` and
+``shared/ros2-tools`` beside the repository or an ancestor of it (or ``$ROS2_TOOLS_KIT``),
+installed into a test venv together with a non-editable install of this package by
+``scripts/install.sh``, as a user installs it (so ``share/contingency_ros`` and
+``lib/contingency_ros/`` exist). The venv is kept in ``.venv/ros2cli-test-venv`` and
 rebuilt when what goes into it changes (about a minute; seconds to refresh the package).
 Otherwise every test here is skipped, with the reason.
 
@@ -39,7 +40,19 @@ import pytest
 import yaml
 
 REPO = Path(__file__).resolve().parents[1]
-KIT_INSTALL = REPO.parent / "shared" / "ros2-tools" / "install.sh"
+def _find_kit() -> Path:
+    """``ROS2_TOOLS_KIT`` if set, else the first ``shared/ros2-tools`` beside the repository
+    or one of its ancestors (a clone elsewhere on the machine still finds the workplace's)."""
+    if os.environ.get("ROS2_TOOLS_KIT"):
+        return Path(os.environ["ROS2_TOOLS_KIT"]) / "install.sh"
+    for parent in REPO.parents:
+        candidate = parent / "shared" / "ros2-tools" / "install.sh"
+        if candidate.is_file():
+            return candidate
+    return REPO.parent / "shared" / "ros2-tools" / "install.sh"
+
+
+KIT_INSTALL = _find_kit()
 TEST_VENV = REPO / ".venv" / "ros2cli-test-venv"
 DOMAINS = {"pkg": 181, "run": 182, "launch_done": 183, "launch_ctrl_c": 184, "launch_bad": 185,
            "launch_early_ctrl_c": 186}
