@@ -65,6 +65,13 @@ def running(tmp_path_factory: pytest.TempPathFactory, models: Path) -> Iterator[
         nodes.start("planner_node", "planner_node")
         nodes.start("policy_node", "policy_pi_star", {"policy_name": "pi_star",
                                                       "checkpoint": str(models / "pi_star")})
+        # Each node's service answers only once it spins (after its warm-up, which on a
+        # loaded machine or a fresh numba cache takes a while): wait for every node's first
+        # /diagnostics summary, which it publishes from its loop.
+        spinning = {"/sim_node", "/planner_node", "/policy_pi_star"}
+        assert probe.wait(lambda: spinning <= {s.hardware_id for _, s in
+                                               probe.monitor.diagnostics}, 120.0), \
+            nodes.logs()
         yield probe
     finally:
         probe.close()
