@@ -7,7 +7,8 @@
 #   VENV/share/contingency_ros/{launch,config,models}
 #   VENV/lib/contingency_ros/<node>                                   (ros2 run)
 #   VENV/bin/{sim_node,policy_node,planner_node,recorder_node,contingency-stack,...}
-# The ros2 command-line tools are not part of it: ../shared/ros2-tools/install.sh VENV adds them.
+# The ros2 command-line tools are not part of it: a ROS 2 install, or a kit of them built as
+# wheels for a PyPI-rclpy venv (its install.sh VENV), adds them.
 # Then `AMENT_PREFIX_PATH=VENV VENV/bin/ros2 run contingency_ros sim_node` works without
 # activating VENV (the lib/contingency_ros scripts run with VENV/bin/python3).
 #

@@ -128,7 +128,7 @@ def scores(_: str) -> str:
 
 
 def targets(_: str) -> str:
-    """The perception issue's targets, each against its figure."""
+    """The planner's targets, each against its figure."""
     t1 = load("table1")["controllers"]
     rows = ["| target | measured | met? |", "|---|---|---|"]
     hc, star = t1["hcontrol_rbinit"], t1["pi_star"]

@@ -14,7 +14,7 @@ Drives the same sampled episodes (the validation seeds by default) with:
 For each H-control it splits the episodes by what pi* alone does in the same episode: both
 succeed (their scores there), or only H-control succeeds (a *rescue*; its score there), and
 converts the rescue's extra cost into decisions (score difference / step reward). The score
-gap of the issue's target (H-control's average over its successes minus pi*'s over its own)
+gap (H-control's average over its successes minus pi*'s over its own)
 follows from those parts.
 
 Example (the packaged cooperative model, then an earlier model with a shorter trigger):
