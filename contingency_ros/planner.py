@@ -23,7 +23,7 @@ policy, pi*. Safety still comes first: the tie-break never picks a policy with a
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -80,7 +80,7 @@ class ContingencyPlanner:
 
     def rollout(self, state: SimState, mu: NDArray[np.int8], weights: NDArray[np.float64],
                 policies: Sequence[Policy],
-                margin_m: Callable[[int], NDArray[np.float64]] | None = None,
+                margin_m: NDArray[np.float64] | None = None,
                 by_behaviour: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None,
                 ) -> RolloutResult:
         """The rollouts behind ``collision_rates``, with the engine's counters."""
@@ -88,15 +88,14 @@ class ContingencyPlanner:
                        share=self.share, margin_m=margin_m, by_behaviour=by_behaviour)
 
     def margin(self, position_std_m: NDArray[np.float64],
-               ) -> Callable[[int], NDArray[np.float64]] | None:
+               ) -> NDArray[np.float64] | None:
         """Each target's collision margin [N] in the rollouts: k sigma of its estimated
         position (None: exact). Speed and desired-speed errors are not in it: the rollouts
         already start from the state given each sampled behaviour, and the desired speed
         tracks the readings."""
         if self.margin_sigmas <= 0.0 or not np.any(position_std_m):
             return None
-        margin = self.margin_sigmas * position_std_m
-        return lambda t: margin
+        return self.margin_sigmas * position_std_m
 
     def decide(self, state: SimState, belief: Belief, policies: Sequence[Policy],
                rng: np.random.Generator, position_std_m: NDArray[np.float64] | None = None,

@@ -90,18 +90,18 @@ def merge_configurations(mu: NDArray[np.int8], weights: NDArray[np.float64],
 def rollout(sim: Simulator, state: SimState, mu: NDArray[np.int8],
             weights: NDArray[np.float64], policies: Sequence[Policy], horizon_decisions: int,
             share: bool = True,
-            margin_m: Callable[[int], NDArray[np.float64]] | None = None,
+            margin_m: NDArray[np.float64] | None = None,
             by_behaviour: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None,
             ) -> RolloutResult:
     """Roll every policy out from ``state`` (B = 1) under every configuration ``mu`` [S, N]
     for at most ``horizon_decisions`` decisions. ``share=False`` rolls every configuration out
     on its own, duplicates included, and calls the policies on every observation: the same
-    estimates, for tests and benchmarks. ``margin_m(step)`` [N] (default none) widens each
-    target's collision interval by that many metres at each end during decision ``step``
-    (0-based) of the rollouts: the planner's allowance for what it does not know exactly of the
-    targets' positions. ``by_behaviour`` = (d [N, 2], v [N, 2]): each target's position and
-    speed given each behaviour, which a rollout then starts from under its configuration's
-    behaviours (the rows still share work exactly where their states agree)."""
+    estimates, for tests and benchmarks. ``margin_m`` [N] (default none) widens each
+    target's collision interval by that many metres at each end in every rollout: the
+    planner's allowance for what it does not know exactly of the targets' positions.
+    ``by_behaviour`` = (d [N, 2], v [N, 2]): each target's position and speed given each
+    behaviour, which a rollout then starts from under its configuration's behaviours (the rows
+    still share work exactly where their states agree)."""
     if state.batch_size != 1:
         raise ValueError(f"rollouts start from one environment, got {state.batch_size}")
     if mu.ndim != 2 or mu.shape[1] != state.target_count:
@@ -130,7 +130,13 @@ def rollout(sim: Simulator, state: SimState, mu: NDArray[np.int8],
     unique_policy = np.empty(total, dtype=np.int64)
     unique_action = np.empty(total, dtype=np.int64)
     counts = np.zeros(2, dtype=np.int64)         # simulated, shared
-    no_margin = np.zeros(state.target_count)
+    if margin_m is None:
+        margin = np.zeros(state.target_count)
+    else:
+        margin = np.ascontiguousarray(margin_m, dtype=np.float64)
+        if margin.shape != (state.target_count,):
+            raise ValueError(f"margin_m must be [{state.target_count}] metres, got "
+                             f"{margin.shape}")
     n, steps, policy_rows = total, 0, 0
     while steps < horizon_decisions and n:
         n_unique = observe_distinct(
@@ -148,13 +154,6 @@ def rollout(sim: Simulator, state: SimState, mu: NDArray[np.int8],
                 unique_action[lo:hi] = actions
         policy_rows += n_unique
         _check_action_range(unique_action[:n_unique], sim.n_actions)
-        if margin_m is None:
-            margin = no_margin
-        else:
-            margin = np.ascontiguousarray(margin_m(steps), dtype=np.float64)
-            if margin.shape != (state.target_count,):
-                raise ValueError(f"margin_m must give [{state.target_count}] metres, got "
-                                 f"{margin.shape}")
         n = advance_rollouts(
             n, batch.ego_s_m, batch.ego_v_mps, batch.target_d_m, batch.target_v_mps,
             batch.target_desired_v_mps, batch.behaviour, batch.decision_index, rollout_id,

@@ -462,7 +462,7 @@ def test_a_zero_margin_and_equal_behaviour_states_change_nothing(sim: Simulator)
     w = np.full(mu.shape[0], 1.0 / mu.shape[0])
     policies = [go_policy(sim), StopBeforeConflictPolicy(sim)]
     plain = rollout(sim, state, mu, w, policies, 20)
-    same = rollout(sim, state, mu, w, policies, 20, margin_m=lambda t: np.zeros(N),
+    same = rollout(sim, state, mu, w, policies, 20, margin_m=np.zeros(N),
                    by_behaviour=(np.repeat(state.target_d_m[0][:, None], 2, axis=1),
                                  np.repeat(state.target_v_mps[0][:, None], 2, axis=1)))
     np.testing.assert_array_equal(plain.collided, same.collided)
@@ -484,8 +484,8 @@ def test_a_margin_widens_only_its_own_target(sim: Simulator) -> None:
     near[0] = 30.0
     far = np.zeros(N)
     far[-1] = 30.0
-    assert rollout(sim, state, mu, w, go, 20, margin_m=lambda t: near).collided.all()
-    assert not rollout(sim, state, mu, w, go, 20, margin_m=lambda t: far).collided.any()
+    assert rollout(sim, state, mu, w, go, 20, margin_m=near).collided.all()
+    assert not rollout(sim, state, mu, w, go, 20, margin_m=far).collided.any()
 
 
 def test_rollouts_start_from_the_state_given_each_behaviour(sim: Simulator) -> None:
