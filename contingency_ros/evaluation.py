@@ -70,7 +70,7 @@ def load_policies(scenario: Scenario, models: Path, names: Sequence[str],
             for n in names}
 
 
-def _needed(controllers: Sequence[str]) -> list[str]:
+def needed_policies(controllers: Sequence[str]) -> list[str]:
     names: list[str] = []
     for c in controllers:
         for n in HCONTROL_POLICIES.get(c, (c,)):
@@ -82,7 +82,7 @@ def _needed(controllers: Sequence[str]) -> list[str]:
 def evaluate_run(spec: EvalSpec, seed: int) -> dict[str, list[EpisodeResult]]:
     """Every controller of ``spec`` on the configurations of one seed."""
     sim = Simulator(spec.scenario)
-    policies = load_policies(spec.scenario, spec.models, _needed(spec.controllers),
+    policies = load_policies(spec.scenario, spec.models, needed_policies(spec.controllers),
                              spec.allow_other_scenario)
     initial = sample_initial_configurations(sim, spec.configs, seed)
     out: dict[str, list[EpisodeResult]] = {}
@@ -105,7 +105,7 @@ def evaluate(spec: EvalSpec, jobs: int = 1) -> dict[str, Any]:
     unknown = [c for c in spec.controllers if c not in KNOWN_CONTROLLERS]
     if unknown:
         raise ValueError(f"unknown controller(s) {unknown}; known: {list(KNOWN_CONTROLLERS)}")
-    load_policies(spec.scenario, spec.models, _needed(spec.controllers),    # fail fast
+    load_policies(spec.scenario, spec.models, needed_policies(spec.controllers),    # fail fast
                   spec.allow_other_scenario)
     jobs = max(1, min(jobs, len(spec.seeds)))
     if jobs == 1:
@@ -113,6 +113,11 @@ def evaluate(spec: EvalSpec, jobs: int = 1) -> dict[str, Any]:
     else:
         with ProcessPoolExecutor(max_workers=jobs) as pool:
             runs = list(pool.map(evaluate_run, [spec] * len(spec.seeds), spec.seeds))
+    return summarise(spec, runs)
+
+
+def summarise(spec: EvalSpec, runs: Sequence[dict[str, list[EpisodeResult]]]) -> dict[str, Any]:
+    """The JSON-ready figures of one set of policies over the runs (seeds) of ``spec``."""
     table: dict[str, Any] = {}
     for c in spec.controllers:
         results = [r for run in runs for r in run[c]]

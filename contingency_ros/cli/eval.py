@@ -23,6 +23,7 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
+from .. import paper_literal
 from ..checkpoint import CheckpointError
 from ..evaluation import (
     CONTROLLERS,
@@ -33,6 +34,7 @@ from ..evaluation import (
     evaluate,
     markdown_table,
 )
+from ..runs import RunsError, evaluate_runs, find_runs, runs_markdown
 from ..scenario import ScenarioError, load_scenario
 from .demo import DEFAULT_MODELS
 
@@ -41,11 +43,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="contingency-eval", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3],
-                    help="one run per seed (default: 0 1 2 3, the paper's 4 runs)")
+                    help="evaluation seeds, each drawing --configs configurations (default: 0 1 2 3, as the paper's 4 runs)")
     ap.add_argument("--configs", type=int, default=200,
                     help="sampled environment configurations per run (default 200)")
     ap.add_argument("--models", type=Path, default=DEFAULT_MODELS,
-                    help=f"checkpoint directory (default {DEFAULT_MODELS})")
+                    help=f"checkpoint directory of one training run (default {DEFAULT_MODELS})")
+    ap.add_argument("--runs", type=Path, default=None, metavar="DIR",
+                    help="evaluate every training run DIR/seed<S>/ (contingency-train --seeds) "
+                         "on the same episodes: Table 1 as mean ± 95%% confidence interval "
+                         "over runs beside the paper's column, then the per-run tables; the "
+                         "JSON holds the aggregate ('aggregate') and each run ('runs')")
+    ap.add_argument("--final-weights", action="store_true",
+                    help="with --runs: each run's final weights (DIR/seed<S>/final/) instead of "
+                         "its selected checkpoints, to measure what checkpoint selection does")
     ap.add_argument("--controllers", nargs="+", default=list(CONTROLLERS),
                     choices=KNOWN_CONTROLLERS,
                     help="subset of controllers to evaluate (default: the five of Table 1)")
@@ -58,9 +68,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="FIELD=VALUE",
                     help="override a scenario value (dotted path), e.g. targets.count=12")
     ap.add_argument("--jobs", type=int, default=default_jobs(),
-                    help="worker processes, one run (seed) each (default: up to 2)")
+                    help="worker processes (default: up to 2)")
     ap.add_argument("--json", type=Path, default=None, help="write the results as JSON here")
+    ap.add_argument("--paper-literal", action="store_true",
+                    help="the paper's planner choices where the defaults differ (ties to pi*, "
+                         "the epsilon_v filter, no uncertainty margin: "
+                         + ", ".join(paper_literal.SCENARIO_OVERRIDES) + "), before any --set; "
+                         "evaluate it on policies trained with contingency-train "
+                         "--paper-literal (docs/deviations.md)")
     args = ap.parse_args(argv)
+    if args.paper_literal:
+        args.overrides = [*paper_literal.SCENARIO_OVERRIDES, *args.overrides]
     if args.configs < 1:
         ap.error(f"--configs must be >= 1, got {args.configs}")
     try:
@@ -75,18 +93,25 @@ def main(argv: Sequence[str] | None = None) -> int:
                     allow_other_scenario=bool(args.overrides))
     t0 = time.perf_counter()
     try:
-        result = evaluate(spec, jobs=args.jobs)
-    except CheckpointError as exc:
+        if args.runs is not None:
+            runs = find_runs(args.runs, args.final_weights)
+            result = evaluate_runs(spec, runs, jobs=args.jobs)
+        else:
+            result = evaluate(spec, jobs=args.jobs)
+    except (CheckpointError, RunsError) as exc:
         print(f"contingency-eval: {exc}", file=sys.stderr)
         return 2
     result["elapsed_s"] = round(time.perf_counter() - t0, 1)
     result["overrides"] = args.overrides
     n = len(args.seeds) * args.configs
-    print(f"Table 1: {len(args.seeds)} runs x {args.configs} configurations = {n} episodes "
-          f"per controller ({result['elapsed_s']} s)"
+    print(f"Table 1: {len(args.seeds)} evaluation seeds x {args.configs} configurations = {n} "
+          f"episodes per controller"
+          + (f" and training run ({len(result['runs'])} runs: {args.runs})"
+             if args.runs is not None else "")
+          + f" ({result['elapsed_s']} s)"
           + (f"; scenario overrides: {', '.join(args.overrides)}" if args.overrides else ""))
     print()
-    print(markdown_table(result))
+    print(runs_markdown(result) if args.runs is not None else markdown_table(result))
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(result, indent=2) + "\n")

@@ -25,16 +25,20 @@ import os
 import queue
 import shutil
 import sys
+import time
 import typing
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from tqdm import tqdm
 
+from .. import paper_literal
 from ..scenario import Scenario, ScenarioError, load_scenario
 from ..training.algorithm1 import TrainConfig, run_training
 from ..training.curves import plot_curves
+from ..training.selection import FINAL_WEIGHTS
 
 POLICY_FILES = (".safetensors", ".json")
 
@@ -73,12 +77,23 @@ def _merge(out: Path, job_dirs: list[Path], owners: dict[str, int]) -> None:
         raise RuntimeError(f"pi* differs between training processes ({sorted(digests)}): the "
                            "run is not deterministic; train with --jobs 1")
     for name, job in owners.items():
-        for ext in POLICY_FILES:
-            shutil.copyfile(job_dirs[job] / f"{name}{ext}", out / f"{name}{ext}")
-    with (out / "training_curves.csv").open("w", newline="") as dst:
+        for sub in (Path("."), Path(FINAL_WEIGHTS)):
+            if not (job_dirs[job] / sub / f"{name}.json").exists():
+                continue
+            (out / sub).mkdir(exist_ok=True)
+            for ext in POLICY_FILES:
+                shutil.copyfile(job_dirs[job] / sub / f"{name}{ext}", out / sub / f"{name}{ext}")
+    for table in ("training_curves.csv", "selection.csv"):
+        if all((d / table).exists() for d in job_dirs):
+            _merge_rows(out / table, [d / table for d in job_dirs], owners)
+
+
+def _merge_rows(dst_path: Path, sources: list[Path], owners: dict[str, int]) -> None:
+    """The rows of each policy from the job that owns it."""
+    with dst_path.open("w", newline="") as dst:
         writer = None
-        for j, d in enumerate(job_dirs):
-            with (d / "training_curves.csv").open() as src:
+        for j, src_path in enumerate(sources):
+            with src_path.open() as src:
                 reader = csv.DictReader(src)
                 if writer is None:
                     writer = csv.DictWriter(dst, fieldnames=list(reader.fieldnames or []))
@@ -88,47 +103,91 @@ def _merge(out: Path, job_dirs: list[Path], owners: dict[str, int]) -> None:
                         writer.writerow(row)
 
 
+@dataclass(frozen=True)
+class _Task:
+    seed: int
+    config: TrainConfig
+    job_dir: Path
+
+
+@dataclass(frozen=True)
+class _Run:
+    seed: int
+    out: Path
+    tasks: tuple[_Task, ...]
+    owners: dict[str, int]     # policy -> index of the task whose checkpoint ships
+
+
+def _plan_run(config: TrainConfig, out: Path, split: bool) -> _Run:
+    """One training run: one task, or two (one per contingency learner, each beside pi*)."""
+    if split:
+        configs = [dataclasses.replace(config, contingency=(c,)) for c in config.contingency]
+        tasks = tuple(_Task(config.seed, c, out / f".job{j}") for j, c in enumerate(configs))
+        owners = {"pi_star": 0, config.contingency[0]: 0, config.contingency[1]: 1}
+    else:
+        tasks = (_Task(config.seed, config, out),)
+        owners = dict.fromkeys(["pi_star", *config.contingency], 0)
+    return _Run(config.seed, out, tasks, owners)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="contingency-train", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", type=Path, default=Path("runs/train"),
-                    help="output directory (default runs/train; the shipped models/ came from "
-                         "the command in models/README.md)")
+                    help="output directory (default runs/train; with --seeds, one sub-directory "
+                         "seed<S> per run; the shipped models/ came from the command in "
+                         "models/README.md)")
+    ap.add_argument("--seeds", type=int, nargs="+", default=None, metavar="S",
+                    help="train one independent run per seed, each into <out>/seed<S>/ in the "
+                         "layout of models/ (instead of --seed)")
     ap.add_argument("--scenario", type=Path, default=None, help="scenario YAML (default packaged)")
-    ap.add_argument("--jobs", type=int, default=2 if (os.cpu_count() or 1) >= 2 else 1,
-                    help="processes: 1, or 2 (one per contingency learner, each beside pi*)")
+    ap.add_argument("--jobs", type=int, default=min(2, os.cpu_count() or 1),
+                    help="processes at a time (default: up to 2). With 2 or more, each run's "
+                         "two contingency learners train in separate processes, each beside "
+                         "its own pi*")
+    ap.add_argument("--paper-literal", action="store_true",
+                    help="the paper's training choices where the defaults differ: phi over the "
+                         "whole episode, the contingency learners' gamma = --gamma, the final "
+                         "weights kept (no checkpoint selection); docs/deviations.md")
     _add_config_arguments(ap)
     args = ap.parse_args(argv)
     values = {f.name: getattr(args, f.name) for f in dataclasses.fields(TrainConfig)}
     values["hidden_sizes"] = tuple(values["hidden_sizes"])
     values["contingency"] = tuple(values["contingency"])
-    if args.jobs not in (1, 2):
-        ap.error(f"--jobs must be 1 or 2, got {args.jobs}")
+    if args.jobs < 1:
+        ap.error(f"--jobs must be >= 1, got {args.jobs}")
+    seeds = args.seeds if args.seeds is not None else [args.seed]
+    if len(set(seeds)) != len(seeds) or min(seeds) < 0:
+        ap.error(f"--seeds must be distinct non-negative integers, got {seeds}")
     try:
-        config = TrainConfig(**values)
+        base = TrainConfig(**values)
+        if args.paper_literal:
+            base = paper_literal.training_config(base)
         scenario = load_scenario(args.scenario)
     except (ValueError, ScenarioError) as exc:
         print(f"contingency-train: {exc}", file=sys.stderr)
         return 2
-    names = ["pi_star", *config.contingency]
-    split = args.jobs == 2 and len(config.contingency) == 2
-    configs = ([dataclasses.replace(config, contingency=(c,)) for c in config.contingency]
-               if split else [config])
-    owners = ({"pi_star": 0, config.contingency[0]: 0, config.contingency[1]: 1} if split
-              else dict.fromkeys(names, 0))
-    total = config.total_steps * len(configs) + len(config.contingency) * config.contingency_steps
-    print(f"training {', '.join(names)} (pi* {config.total_steps} steps, contingency "
-          f"{config.contingency_steps} each), seed {config.seed}, {len(configs)} process(es) "
-          f"-> {args.out}")
-    args.out.mkdir(parents=True, exist_ok=True)
-    job_dirs = [args.out / f".job{j}" for j in range(len(configs))] if split else [args.out]
+    names = ["pi_star", *base.contingency]
+    split = args.jobs >= 2 and len(base.contingency) == 2
+    runs = [_plan_run(dataclasses.replace(base, seed=s),
+                      args.out / f"seed{s}" if args.seeds is not None else args.out, split)
+            for s in seeds]
+    tasks = [t for r in runs for t in r.tasks]
+    total = sum(t.config.total_steps + len(t.config.contingency) * t.config.contingency_steps
+                for t in tasks)
+    print(f"training {', '.join(names)} (pi* {base.total_steps} steps, contingency "
+          f"{base.contingency_steps} each), seed(s) {' '.join(map(str, seeds))}, "
+          f"{len(tasks)} task(s) on {min(args.jobs, len(tasks))} process(es) -> {args.out}")
+    for r in runs:
+        r.out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
     ctx = mp.get_context("spawn")
     with ctx.Manager() as manager:
         progress_q = manager.Queue(10_000)
-        with ctx.Pool(len(configs)) as pool, \
+        with ctx.Pool(min(args.jobs, len(tasks))) as pool, \
                 tqdm(total=total, unit="step", desc="all learners", smoothing=0.05) as bar:
-            pending = [pool.apply_async(_job, (scenario, c, d, progress_q))
-                       for c, d in zip(configs, job_dirs, strict=True)]
+            pending = [pool.apply_async(_job, (scenario, t.config, t.job_dir, progress_q))
+                       for t in tasks]
             while not all(p.ready() for p in pending):
                 try:
                     steps, scores = progress_q.get(timeout=0.5)
@@ -137,29 +196,53 @@ def main(argv: Sequence[str] | None = None) -> int:
                 bar.update(steps)
                 if scores and bar.n % 5000 < steps:
                     bar.set_postfix({k: f"{v:.2f}" for k, v in scores.items()})
-            results = [p.get() for p in pending]
-    if split:
-        _merge(args.out, job_dirs, owners)
-        for d in job_dirs:
-            shutil.rmtree(d)
-    png = plot_curves(args.out / "training_curves.csv", args.out / "training_curves.png")
-    elapsed = max(r["elapsed_s"] for r in results)
-    _record_wall_time(args.out, names, elapsed)
-    print(f"done in {elapsed:.0f} s; wrote {', '.join(names)} checkpoints, "
-          f"{args.out / 'training_curves.csv'}, {png}")
-    for r in results:
-        for name, score in r["scores"].items():
-            print(f"  {name}: mean training score of its last 200 episodes {score:.3f}")
+            results = iter([p.get() for p in pending])
+    wall_s = time.perf_counter() - t0
+    for r in runs:
+        run_results = [next(results) for _ in r.tasks]
+        if len(r.tasks) > 1:
+            _merge(r.out, [t.job_dir for t in r.tasks], r.owners)
+            for t in r.tasks:
+                shutil.rmtree(t.job_dir)
+        png = plot_curves(r.out / "training_curves.csv", r.out / "training_curves.png")
+        elapsed = max(x["elapsed_s"] for x in run_results)
+        _record_wall_time(r.out, names, elapsed)
+        print(f"seed {r.seed}: trained in {elapsed:.0f} s; wrote {', '.join(names)} "
+              f"checkpoints, training_curves.csv, {png.name}, selection.csv -> {r.out}")
+        for x in run_results:
+            for name, score in x["scores"].items():
+                print(f"  {name}: mean training score of its last 200 episodes {score:.3f}")
+        _print_selection(r.out, names)
+    print(f"done in {wall_s:.0f} s of wall time")
+    if args.seeds is not None:
+        (args.out / "runs.json").write_text(json.dumps(
+            {"seeds": seeds, "wall_s": round(wall_s, 1), "jobs": args.jobs,
+             "training": dataclasses.asdict(base) | {"seed": None}}, indent=2) + "\n")
     return 0
+
+
+def _print_selection(out: Path, names: list[str]) -> None:
+    for name in names:
+        sel = json.loads((out / f"{name}.json").read_text()).get("selection")
+        if sel:
+            c, f = sel["chosen"], sel["final"]
+            print(f"  {name}: selected the checkpoint at {c['steps']} steps (objective "
+                  f"{c['objective']:.3f}, training-distribution success {c['success_rate']:.3f}; "
+                  f"final weights {f['objective']:.3f}, {f['success_rate']:.3f})")
 
 
 def _record_wall_time(out: Path, names: list[str], elapsed_s: float) -> None:
     """The metadata's training.wall_s: the whole command's training time, all processes."""
     for name in names:
-        meta_path = out / f"{name}.json"
-        meta = json.loads(meta_path.read_text())
-        meta["training"]["wall_s"] = round(elapsed_s, 1)
-        meta_path.write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n")
+        for meta_path in (out / f"{name}.json", out / FINAL_WEIGHTS / f"{name}.json"):
+            if meta_path.exists():
+                _set_wall_time(meta_path, elapsed_s)
+
+
+def _set_wall_time(meta_path: Path, elapsed_s: float) -> None:
+    meta = json.loads(meta_path.read_text())
+    meta["training"]["wall_s"] = round(elapsed_s, 1)
+    meta_path.write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n")
 
 
 if __name__ == "__main__":

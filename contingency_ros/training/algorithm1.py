@@ -28,7 +28,15 @@ from ..scenario import Scenario
 from ..simulator import SimState, Simulator
 from . import rbinit
 from .dqn import DQNConfig, DQNLearner
+from .mlp import NumpyMLP
 from .penalty import TrajectoryPenalty
+from .selection import (
+    FINAL_WEIGHTS,
+    SELECTION_RULE,
+    CheckpointSelector,
+    Evaluation,
+    count_speeds,
+)
 
 
 def _h(text: str) -> Any:
@@ -86,6 +94,13 @@ class TrainConfig:
     contingency: tuple[str, ...] = field(default=("pi1", "pi1_rbinit"), metadata=_h(
         "contingency policies trained beside pi*: any of pi1 (no buffer init.) and pi1_rbinit; "
         "none for pi* alone"))
+    selection_every: int = field(default=10_000, metadata=_h(
+        "checkpoint selection: every this many transitions of a learner, its greedy policy "
+        "drives the held-out training-distribution episodes and the learner keeps its best "
+        "weights by its own objective (pi*: R; contingency: R + R_pen, once pi* has finished); "
+        "0 keeps the final weights"))
+    selection_episodes: int = field(default=200, metadata=_h(
+        "held-out all-aggressive episodes of checkpoint selection"))
 
     def __post_init__(self) -> None:
         if not isinstance(self.contingency, tuple) or not all(
@@ -110,6 +125,8 @@ class TrainConfig:
             ("penalty_bins", self.penalty_bins >= 1),
             ("penalty_phase", self.penalty_phase in PENALTY_PHASES),
             ("beta", 0 <= self.beta <= 1), ("reference_samples", self.reference_samples >= 1),
+            ("selection_every", self.selection_every >= 0),
+            ("selection_episodes", self.selection_episodes >= 1),
             ("hidden_sizes", len(self.hidden_sizes) >= 1 and min(self.hidden_sizes) >= 1),
             ("contingency", set(self.contingency) <= set(CONTINGENCY_LEARNERS)
              and len(set(self.contingency)) == len(self.contingency)),
@@ -167,9 +184,8 @@ class _Actor:
         self.steps = 0
 
     def _count_speeds(self, idx: np.ndarray) -> None:
-        if self.approach_only:
-            idx = idx[~self.sim.passed_intersection(self.state)[idx]]
-        self.speed_counts[idx, self.penalty.cells(self.state.ego_v_mps[idx])] += 1.0
+        count_speeds(self.sim, self.state, idx, self.speed_counts, self.penalty,
+                     self.approach_only)
 
     def reset(self, i: int, reference: DQNLearner) -> None:
         start: SimState | None = None
@@ -201,7 +217,7 @@ class ContingencyTrainer:
         # Each learner's generators depend on the seed and its own index only: pi* is the
         # same whichever contingency learners share the run (its experience never depends on
         # theirs), which lets them train in separate processes.
-        children = np.random.SeedSequence(config.seed).spawn(3)
+        children = np.random.SeedSequence(config.seed).spawn(4)   # [3]: selection episodes
         self.actors = []
         for spec in specs:
             ss = children[spec.seed_index]
@@ -213,6 +229,12 @@ class ContingencyTrainer:
                                       config.penalty_phase == "approach"))
         self.episodes: list[EpisodeLog] = []
         self._reference_cache: tuple[int, np.ndarray] | None = None
+        self.selector = (CheckpointSelector(self.sim, self.penalty, config.selection_episodes,
+                                            np.random.default_rng(children[3]),
+                                            config.penalty_phase == "approach")
+                         if config.selection_every > 0 else None)
+        self._next_selection = [config.selection_every] * len(self.actors)
+        self._last_selection = [-1] * len(self.actors)
 
     @property
     def reference(self) -> DQNLearner:
@@ -303,8 +325,41 @@ class ContingencyTrainer:
                 taken += actor.steps - before
             if taken == 0:
                 break
+            self._select()
             if progress is not None:
                 progress(taken, self.running_scores())
+        self._select(final=True)
+
+    def _select(self, final: bool = False) -> None:
+        """Evaluate each learner that is due on the held-out episodes (``selection.py``)."""
+        if self.selector is None:
+            return
+        reference_final = self.actors[0].steps >= self.budget(0)
+        every = self.config.selection_every
+        for k, actor in enumerate(self.actors):
+            due = actor.steps >= self._next_selection[k] or final
+            if not due or actor.steps == self._last_selection[k] or actor.learner.updates == 0:
+                continue
+            if k > 0 and not reference_final:
+                continue       # R_pen's reference still moves: objectives not comparable yet
+            ref = (self.penalty.density(self._reference_speeds()) if actor.spec.penalised
+                   else None)
+            learner = actor.learner
+            self.selector.evaluate(actor.spec.name, actor.steps, learner.online,
+                                   learner.online.flat, ref)
+            self._last_selection[k] = actor.steps
+            self._next_selection[k] = (actor.steps // every + 1) * every
+
+    def chosen_network(self, k: int) -> tuple[Any, Evaluation | None]:
+        """Learner ``k``'s weights to ship (its selected checkpoint, or its final weights)."""
+        learner = self.actors[k].learner
+        chosen = (self.selector.chosen(self.actors[k].spec.name)
+                  if self.selector is not None else None)
+        if chosen is None:
+            return learner.network(), None
+        mlp = NumpyMLP(learner.online.sizes)
+        mlp.flat[...] = chosen[1]
+        return mlp.to_network(), chosen[0]
 
     def total_budget(self) -> int:
         return sum(self.budget(k) for k in range(len(self.actors)))
@@ -322,18 +377,45 @@ class ContingencyTrainer:
         paths = []
         training = {**asdict(self.config), "algorithm": "double_dqn, Algorithm 1",
                     "elapsed_s": round(elapsed_s, 1)}
-        for actor in self.actors:
+        for k, actor in enumerate(self.actors):
             recent = [e for e in self.episodes if e.policy == actor.spec.name][-200:]
-            extra = {"final_training_success_rate": float(np.mean([e.success for e in recent]))
-                     if recent else None,
-                     "environment_steps": actor.steps,
-                     "gradient_updates": actor.learner.updates}
+            network, chosen = self.chosen_network(k)
+            extra: dict[str, Any] = {
+                "final_training_success_rate": float(np.mean([e.success for e in recent]))
+                if recent else None,
+                "environment_steps": actor.steps,
+                "gradient_updates": actor.learner.updates}
+            if chosen is not None and self.selector is not None:
+                own = [e for e in self.selector.history if e.policy == actor.spec.name]
+                extra["selection"] = {
+                    "rule": SELECTION_RULE, "every_steps": self.config.selection_every,
+                    "episodes": self.config.selection_episodes, "evaluations": len(own),
+                    "chosen": asdict(chosen), "final": asdict(own[-1])}
             paths.append(save_policy(out_dir / f"{actor.spec.name}.safetensors",
-                                     actor.learner.network(), name=actor.spec.name,
+                                     network, name=actor.spec.name,
                                      role=actor.spec.role, scenario=self.scenario,
                                      training=training, seed=self.config.seed, extra=extra))
+            if chosen is not None:      # the final weights too, to measure what selection does
+                (out_dir / FINAL_WEIGHTS).mkdir(exist_ok=True)
+                paths.append(save_policy(
+                    out_dir / FINAL_WEIGHTS / f"{actor.spec.name}.safetensors",
+                    actor.learner.network(), name=actor.spec.name, role=actor.spec.role,
+                    scenario=self.scenario, training=training, seed=self.config.seed,
+                    extra={**extra, "selection": None}))
         self.write_curves(out_dir / "training_curves.csv")
+        if self.selector is not None:
+            self.write_selection(out_dir / "selection.csv")
         return paths
+
+    def write_selection(self, path: Path) -> None:
+        """Every checkpoint evaluation: policy, steps, objective, success, score, M."""
+        assert self.selector is not None
+        with path.open("w", newline="") as f:
+            w = csv.writer(f)
+            names = [fl.name for fl in fields(Evaluation)]
+            w.writerow(names)
+            for e in self.selector.history:
+                w.writerow([getattr(e, n) for n in names])
 
     def write_curves(self, path: Path) -> None:
         with path.open("w", newline="") as f:
