@@ -1,4 +1,5 @@
-"""The paper's Table 1: five controllers over sampled environment configurations.
+"""The paper's Table 1: five controllers over sampled environment configurations, and a sixth,
+H-control with pi* and both contingency policies (the planner takes any number of policies).
 
 Each run (seed) samples ``configs`` configurations — every target's behaviour drawn uniformly
 from {cooperative, aggressive}, initial positions from the scenario's distribution — and every
@@ -30,7 +31,8 @@ from .planner import ContingencyPlanner, Policy
 from .scenario import Scenario
 from .simulator import Simulator
 
-CONTROLLERS = ("pi_star", "pi1", "pi1_rbinit", "hcontrol", "hcontrol_rbinit")
+CONTROLLERS = ("pi_star", "pi1", "pi1_rbinit", "hcontrol", "hcontrol_rbinit")   # Table 1's
+EVERY = "hcontrol_every"    # H-control with pi* and every contingency policy (pi1, pi1 + init.)
 PRIVILEGED = "hcontrol_rbinit_privileged"   # the ablation: the planner with the truth's help
 LABELS = {
     "pi_star": "π*",
@@ -39,6 +41,7 @@ LABELS = {
     "hcontrol": "H-control without replay buffer init.",
     "hcontrol_rbinit": "H-control with replay buffer init.",
     PRIVILEGED: "H-control with replay buffer init., privileged inputs (ablation)",
+    EVERY: "H-control with both contingency policies (π1 without and with init.)",
 }
 PAPER_TABLE1 = {   # (success rate, average score), Lecerf et al., Table 1
     "pi_star": (0.496, -1.200),
@@ -48,8 +51,10 @@ PAPER_TABLE1 = {   # (success rate, average score), Lecerf et al., Table 1
     "hcontrol_rbinit": (1.000, -1.238),
 }
 HCONTROL_POLICIES = {"hcontrol": ("pi_star", "pi1"), "hcontrol_rbinit": ("pi_star", "pi1_rbinit"),
-                     PRIVILEGED: ("pi_star", "pi1_rbinit")}
-KNOWN_CONTROLLERS = (*CONTROLLERS, PRIVILEGED)
+                     PRIVILEGED: ("pi_star", "pi1_rbinit"),
+                     EVERY: ("pi_star", "pi1", "pi1_rbinit")}
+DEFAULT_CONTROLLERS = (*CONTROLLERS, EVERY)
+KNOWN_CONTROLLERS = (*DEFAULT_CONTROLLERS, PRIVILEGED)
 
 
 @dataclass(frozen=True)

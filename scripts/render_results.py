@@ -1,8 +1,10 @@
-"""Renders the results tables of docs/results.md from the JSON files contingency-eval wrote
-(docs/results/*.json), so that no figure there is typed by hand.
+"""Renders the results tables of docs/results.md and docs/deviations.md from the JSON files
+contingency-eval wrote (docs/results/*.json, each an evaluation of every training run of
+models/runs with ``--runs``), so that no figure there is typed by hand.
 
-Each table sits between ``<!-- BEGIN name -->`` and ``<!-- END name -->`` in docs/results.md and
-is replaced by its rendering; everything outside the markers is left alone.
+Each table sits between ``<!-- BEGIN name -->`` and ``<!-- END name -->`` and is replaced by its
+rendering; everything outside the markers is left alone (and holds no measured figure:
+test/test_results_docs.py checks both).
 
     .venv/bin/python scripts/render_results.py            # rewrite the tables in place
     .venv/bin/python scripts/render_results.py --check    # exit 1 if a table differs
@@ -18,28 +20,62 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from contingency_ros.evaluation import LABELS, PAPER_TABLE1, PRIVILEGED
+from contingency_ros.evaluation import CONTROLLERS, EVERY, LABELS, PAPER_TABLE1, PRIVILEGED
 
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "docs" / "results"
-DOC = ROOT / "docs" / "results.md"
+DOCS = (ROOT / "docs" / "results.md", ROOT / "docs" / "deviations.md")
 
 SHORT = {"pi_star": "π*", "pi1": "π1", "pi1_rbinit": "π1 + init.", "hcontrol": "H-control",
-         "hcontrol_rbinit": "H-control + init.", PRIVILEGED: "H-control + init., privileged"}
+         "hcontrol_rbinit": "H-control + init.", PRIVILEGED: "H-control + init., privileged",
+         EVERY: "H-control, both π1"}
+SINGLE = ("pi_star", "pi1", "pi1_rbinit")
+H = "hcontrol_rbinit"
+DEPLOYABLE = (*CONTROLLERS, EVERY)      # every controller but the privileged ablation
 
-# Generalisation conditions: (JSON file, what changes, the scenario override).
+# Generalisation conditions: (JSON file, what changes).
 CONDITIONS = (
-    ("table1", "none (Table 1)", ""),
-    ("speed_noise_0.25", "speed noise σ_v = 0.25 m/s", "perception.speed_noise_std_mps=0.25"),
-    ("speed_noise_0.5", "speed noise σ_v = 0.5 m/s", "perception.speed_noise_std_mps=0.5"),
-    ("speed_noise_1.0", "speed noise σ_v = 1.0 m/s", "perception.speed_noise_std_mps=1.0"),
-    ("position_noise_0.5", "position noise σ_d = 0.5 m", "perception.position_noise_std_m=0.5"),
-    ("position_noise_1.0", "position noise σ_d = 1.0 m", "perception.position_noise_std_m=1.0"),
-    ("more_targets", "12 targets (trained with 8)", "targets.count=12"),
-    ("faster_targets", "faster targets, 10–12 m/s (trained 8–10)",
-     "targets.desired_speed_min_mps=10, targets.desired_speed_max_mps=12"),
-    ("slower_targets", "slower targets, 6–8 m/s", "targets.desired_speed_min_mps=6, "
-     "targets.desired_speed_max_mps=8"),
+    ("table1", "none (Table 1)"),
+    ("speed_noise_0.25", "speed noise σ_v = 0.25 m/s"),
+    ("speed_noise_0.5", "speed noise σ_v = 0.5 m/s"),
+    ("speed_noise_1.0", "speed noise σ_v = 1.0 m/s"),
+    ("position_noise_0.5", "position noise σ_d = 0.5 m"),
+    ("position_noise_1.0", "position noise σ_d = 1.0 m"),
+    ("more_targets", "12 targets (trained with 8)"),
+    ("faster_targets", "faster targets, 10–12 m/s (trained 8–10)"),
+    ("slower_targets", "slower targets, 6–8 m/s"),
+)
+
+# Where the project departs from the paper: (what, the paper, the project, why, JSON of the
+# variant that undoes it, or None where no evaluation isolates it).
+DEVIATIONS = (
+    ("Equally safe policies", "the first of Π, π* (Algorithm 2's argmin)",
+     "the one that clears the conflict zone soonest (`planner.break_ties_by_progress`)",
+     "with exact models both policies are often certain to be safe; π* then keeps driving "
+     "into states where only π1 can still stop", "ties_to_pi_star"),
+    ("Belief p(μ|τ)", "the ε_v consistency filter, uniform over the consistent behaviours",
+     "Bayes with the sensor model, robust (`belief.update: likelihood`)",
+     "under sensor noise the filter eliminates the true behaviour", "consistency"),
+    ("Planner inputs", "the simulator's state (desired speeds known)",
+     "perception only: positions and speeds, desired speeds estimated",
+     "a vehicle knows no other driver's desired speed", "privileged"),
+    ("Checkpoint", "the final weights",
+     "the best checkpoint by the learner's own objective on held-out all-aggressive episodes",
+     "a run's final weights can be one of its worse checkpoints", "final_weights"),
+    ("φ for the trajectory metric", "the ego speed over the whole episode",
+     "the ego speed over the approach only (`--penalty-phase approach`)",
+     "after the turn every policy drives alike; counting it dilutes the difference that makes "
+     "a contingency", "penalty_phase_episode"),
+    ("Discount of the contingency learners", "one γ for every learner",
+     "γ = 0.99 for π1 (π* 0.95; `--contingency-gamma`)",
+     "R_pen arrives only at an episode's end; a short horizon lets π1 escape it by not "
+     "finishing", "single_gamma"),
+    ("Collision-interval margin", "none",
+     "widened by 1σ of the estimated position (`planner.uncertainty_margin_sigmas`)",
+     "position noise; no effect with exact perception", None),
+    ("Training schedule", "learners alternate whole episodes",
+     "learners alternate batched decisions of 16 environments each",
+     "speed (vectorised simulator); the alternation is kept, at the decision level", None),
 )
 
 
@@ -51,135 +87,231 @@ def load(name: str) -> dict[str, Any]:
         raise SystemExit(f"render_results: cannot read {path}: {exc}") from None
 
 
+def exists(name: str) -> bool:
+    return (RESULTS / f"{name}.json").is_file()
+
+
 def f3(x: float | None) -> str:
     return "n/a" if x is None else f"{x:.3f}"
 
 
+def pm(stat: dict[str, Any]) -> str:
+    if stat["mean"] is None:
+        return "n/a"
+    return f3(stat["mean"]) if stat["ci95"] is None else f"{stat['mean']:.3f} ± {stat['ci95']:.3f}"
+
+
+def mean_of(result: dict[str, Any], c: str, key: str = "success_rate") -> float | None:
+    return result["aggregate"][c][key]["mean"]
+
+
+def per_run(result: dict[str, Any], c: str, key: str = "success_rate") -> list[Any]:
+    return [r["controllers"][c][key] for r in result["runs"].values()]
+
+
+def footer(name: str, result: dict[str, Any]) -> str:
+    seeds = ", ".join(map(str, result["seeds"]))
+    n = result["configs"] * len(result["seeds"])
+    return (f"{len(result['runs'])} training runs (seeds "
+            f"{', '.join(map(str, result['training_seeds']))}), each on the same {n} episodes "
+            f"(evaluation seeds {seeds} × {result['configs']} configurations); mean ± 95 % "
+            f"confidence interval over runs; `docs/results/{name}.json`.")
+
+
 def table1(name: str) -> str:
     result = load(name)
+    agg = result["aggregate"]
     rows = ["| Controller | Success rate | Average score | Paper: success | Paper: score |",
             "|---|---|---|---|---|"]
-    best = max(e["success_rate"] for e in result["controllers"].values())
-    for c, e in result["controllers"].items():
+    controllers = [c for c in agg if c in LABELS]
+    best = max(agg[c]["success_rate"]["mean"] for c in controllers)
+    for c in controllers:
         paper = PAPER_TABLE1.get(c)
-        success = f3(e["success_rate"])
-        if e["success_rate"] == best:
+        success = pm(agg[c]["success_rate"])
+        if agg[c]["success_rate"]["mean"] == best:
             success = f"**{success}**"
-        rows.append(f"| {LABELS[c]} | {success} | {f3(e['avg_score'])} | "
+        rows.append(f"| {LABELS[c]} | {success} | {pm(agg[c]['avg_score'])} | "
                     f"{'—' if paper is None else f3(paper[0])} | "
                     f"{'—' if paper is None else f3(paper[1])} |")
-    n = result["configs"] * len(result["seeds"])
-    seeds = ", ".join(map(str, result["seeds"]))
-    rows.append("")
-    rows.append(f"{len(result['seeds'])} runs (seeds {seeds}) × {result['configs']} "
-                f"configurations = {n} episodes per controller; `docs/results/{name}.json`.")
+    rows += ["", footer(name, result)]
+    return "\n".join(rows)
+
+
+def table1_per_run(name: str) -> str:
+    result = load(name)
+    runs = list(result["runs"])
+    controllers = [c for c in result["aggregate"] if c in LABELS]
+    head = "| " + " | ".join(runs) + " |"
+    rule = "|---" * (len(runs) + 1) + "|"
+    rows = ["| Success rate | " + head[2:], rule]
+    for c in controllers:
+        rows.append(f"| {SHORT[c]} | " + " | ".join(f3(x) for x in per_run(result, c)) + " |")
+    star = [r["pi_star_training_distribution"]["success_rate"] for r in result["runs"].values()]
+    rows.append("| π* on its training distribution | " + " | ".join(f3(x) for x in star) + " |")
+    rows += ["", "| Average score | " + head[2:], rule]
+    for c in controllers:
+        rows.append(f"| {SHORT[c]} | " + " | ".join(f3(x) for x in per_run(result, c,
+                                                                          "avg_score")) + " |")
     return "\n".join(rows)
 
 
 def failures(name: str) -> str:
     result = load(name)
     rows = ["| Controller | collisions | timeouts | decisions / episode | π*'s share of "
-            "decisions | switches / episode | success per run |",
-            "|---|---|---|---|---|---|---|"]
-    for c, e in result["controllers"].items():
-        share = e.get("share_of_decisions_by_pi_star")
-        switches = e.get("policy_switches_per_episode")
-        per_run = ", ".join(f"{x:.3f}" for x in e["success_rate_per_seed"])
-        rows.append(f"| {SHORT[c]} | {e['collision_rate']:.3f} | {e['timeout_rate']:.3f} | "
-                    f"{e['avg_decisions']:.1f} | {'–' if share is None else f'{share:.2f}'} | "
-                    f"{'–' if switches is None else f'{switches:.2f}'} | {per_run} |")
+            "decisions | switches / episode |", "|---|---|---|---|---|---|"]
+
+    def mean(c: str, key: str) -> str:
+        xs = [r["controllers"][c].get(key) for r in result["runs"].values()]
+        if any(x is None for x in xs):
+            return "–"
+        return f"{sum(xs) / len(xs):.{1 if key == 'avg_decisions' else 3}f}"
+    for c in [c for c in result["aggregate"] if c in LABELS]:
+        rows.append(f"| {SHORT[c]} | {mean(c, 'collision_rate')} | {mean(c, 'timeout_rate')} | "
+                    f"{mean(c, 'avg_decisions')} | {mean(c, 'share_of_decisions_by_pi_star')} | "
+                    f"{mean(c, 'policy_switches_per_episode')} |")
+    rows += ["", "Means over the runs."]
+    return "\n".join(rows)
+
+
+def safest_single(result: dict[str, Any], run: str) -> tuple[str, float]:
+    e = result["runs"][run]["controllers"]
+    c = max(SINGLE, key=lambda k: e[k]["success_rate"])
+    return c, e[c]["success_rate"]
+
+
+def targets(name: str) -> str:
+    """Table 1's targets, each against its figure, for H-control + init. and for H-control
+    with both contingency policies."""
+    result = load(name)
+    rows = ["| target | measured | met? |", "|---|---|---|"]
+
+    def yes(ok: bool) -> str:
+        return "yes" if ok else "**no**"
+    for h in (H, EVERY):
+        for run, r in result["runs"].items():
+            v = r["controllers"][h]["success_rate"]
+            c, s = safest_single(result, run)
+            rows.append(f"| {SHORT[h]}, {run}: ≥ 0.99, and at least as safe as the run's safest "
+                        f"single policy | {f3(v)} ({SHORT[c]}: {f3(s)}) | "
+                        f"{yes(v >= 0.99 and v >= s)} |")
+        m = mean_of(result, h) or 0.0
+        rows.append(f"| {SHORT[h]}, mean over runs: ≥ 0.995 | "
+                    f"{pm(result['aggregate'][h]['success_rate'])} | {yes(m >= 0.995)} |")
+        star, hs = mean_of(result, "pi_star", "avg_score"), mean_of(result, h, "avg_score")
+        gap = None if star is None or hs is None else star - hs
+        rows.append(f"| {SHORT[h]}, mean over runs: average score within 0.1 of π*'s | "
+                    f"{f3(hs)} against {f3(star)}: {f3(gap)} | "
+                    f"{yes(gap is not None and gap <= 0.1)} |")
     return "\n".join(rows)
 
 
 def generalisation(_: str) -> str:
-    order = ("pi_star", "pi1", "pi1_rbinit", "hcontrol", "hcontrol_rbinit", PRIVILEGED)
-    head = " | ".join(SHORT[c] for c in order)
-    rows = [f"| condition | {head} | H-control + init. the safest? |",
-            "|---|" + "---|" * len(order) + "---|"]
-    for name, what, _override in CONDITIONS:
-        entries = load(name)["controllers"]
-        rates = {c: entries[c]["success_rate"] for c in order if c in entries}
-        deployable = {c: r for c, r in rates.items() if c != PRIVILEGED}
+    order = (*DEPLOYABLE, PRIVILEGED)
+    rows = [f"| condition | {' | '.join(SHORT[c] for c in order)} | the safest | "
+            f"{SHORT[H]} at least as safe as every single policy |",
+            "|---|" + "---|" * len(order) + "---|---|"]
+    for name, what in CONDITIONS:
+        result = load(name)
+        agg = result["aggregate"]
+        deployable = {c: agg[c]["success_rate"]["mean"] for c in DEPLOYABLE if c in agg}
         best = max(deployable.values())
         cells = []
         for c in order:
-            if c not in rates:
+            if c not in agg:
                 cells.append("–")
                 continue
-            text = f"{rates[c]:.3f}"
-            cells.append(f"**{text}**" if c != PRIVILEGED and rates[c] == best else text)
-        safest = rates.get("hcontrol_rbinit", -1.0) == best
-        tied = sum(1 for r in deployable.values() if r == best) > 1
-        verdict = ("yes (tied)" if tied else "yes") if safest else "no"
-        rows.append(f"| {what} | " + " | ".join(cells) + f" | {verdict} |")
+            text = pm(agg[c]["success_rate"])
+            cells.append(f"**{text}**" if deployable.get(c) == best else text)
+        safest = ", ".join(SHORT[c] for c, v in deployable.items() if v == best)
+        runs_ok = sum(1 for run in result["runs"]
+                      if result["runs"][run]["controllers"][H]["success_rate"]
+                      >= safest_single(result, run)[1])
+        rows.append(f"| {what} | " + " | ".join(cells) + f" | {safest} | in {runs_ok} of "
+                    f"{len(result['runs'])} runs |")
     return "\n".join(rows)
 
 
 def scores(_: str) -> str:
     rows = ["| condition | π* score | H-control + init. score | gap | privileged score |",
             "|---|---|---|---|---|"]
-    for name, what, _override in CONDITIONS:
-        e = load(name)["controllers"]
-        star, hc = e["pi_star"]["avg_score"], e["hcontrol_rbinit"]["avg_score"]
-        gap = "n/a" if star is None or hc is None else f"{star - hc:.3f}"
-        priv = e.get(PRIVILEGED, {}).get("avg_score")
-        rows.append(f"| {what} | {f3(star)} | {f3(hc)} | {gap} | {f3(priv)} |")
+    for name, what in CONDITIONS:
+        result = load(name)
+        star, hc = mean_of(result, "pi_star", "avg_score"), mean_of(result, H, "avg_score")
+        gap = None if star is None or hc is None else star - hc
+        priv = (mean_of(result, PRIVILEGED, "avg_score") if PRIVILEGED in result["aggregate"]
+                else None)
+        rows.append(f"| {what} | {f3(star)} | {f3(hc)} | {f3(gap)} | {f3(priv)} |")
+    rows += ["", "Means over the runs; the average score is over successful episodes."]
     return "\n".join(rows)
 
 
-def targets(_: str) -> str:
-    """The planner's targets, each against its figure."""
-    t1 = load("table1")["controllers"]
-    rows = ["| target | measured | met? |", "|---|---|---|"]
-    hc, star = t1["hcontrol_rbinit"], t1["pi_star"]
-    ok = hc["success_rate"] >= 0.995
-    rows.append(f"| exact perception: H-control + init. success ≥ 0.995 | "
-                f"{f3(hc['success_rate'])} | {'yes' if ok else '**no**'} |")
-    gap = star["avg_score"] - hc["avg_score"]
-    rows.append(f"| ... and its average score within 0.1 of π*'s | {f3(hc['avg_score'])} "
-                f"against {f3(star['avg_score'])}: {gap:.3f} | "
-                f"{'yes' if gap <= 0.1 else '**no**'} |")
-    for name, sigma, floor in (("speed_noise_0.5", "0.5", 0.99), ("speed_noise_1.0", "1.0", None)):
-        e = load(name)["controllers"]
-        deployable = {c: v["success_rate"] for c, v in e.items() if c != PRIVILEGED}
-        mine = deployable["hcontrol_rbinit"]
-        safest = mine == max(deployable.values())
-        runner = max(v for c, v in deployable.items() if c != "hcontrol_rbinit")
-        want = "the safest of the five" + (f", at ≥ {floor}" if floor else "")
-        ok = safest and (floor is None or mine >= floor)
-        rows.append(f"| σ_v = {sigma} m/s: H-control + init. {want} | {f3(mine)} (next best "
-                    f"{f3(runner)}) | {'yes' if ok else '**no**'} |")
+def paper_literal(_: str) -> str:
+    rows = ["| setting | H-control + init. success | its score | π1 + init. success | π* success "
+            "| H-control + init. the safest in every run? |", "|---|---|---|---|---|---|"]
+    for name, what in (("table1", "the project's defaults"),
+                       ("paper_literal", "paper-literal (`--paper-literal`, trained and "
+                        "evaluated)")):
+        if not exists(name):
+            continue
+        r = load(name)
+        agg = r["aggregate"]
+        every = all(r["runs"][run]["controllers"][H]["success_rate"]
+                    >= safest_single(r, run)[1] for run in r["runs"])
+        rows.append(f"| {what} | {pm(agg[H]['success_rate'])} | {pm(agg[H]['avg_score'])} | "
+                    f"{pm(agg['pi1_rbinit']['success_rate'])} | "
+                    f"{pm(agg['pi_star']['success_rate'])} | {'yes' if every else 'no'} |")
     return "\n".join(rows)
 
 
-def compare(pairs: tuple[tuple[str, str], ...]) -> Callable[[str], str]:
-    """H-control rows of several result files side by side."""
-    def render(_: str) -> str:
-        rows = ["| setting | H-control success | H-control score | H-control + init. success "
-                "| H-control + init. score |", "|---|---|---|---|---|"]
-        for name, what in pairs:
-            e = load(name)["controllers"]
-            h, hr = e["hcontrol"], e["hcontrol_rbinit"]
-            rows.append(f"| {what} (`{name}.json`) | {f3(h['success_rate'])} | "
-                        f"{f3(h['avg_score'])} | {f3(hr['success_rate'])} | "
-                        f"{f3(hr['avg_score'])} |")
-        return "\n".join(rows)
-    return render
+def deviations(_: str) -> str:
+    base = load("table1")
+    rows = ["| | the paper | the project | why | H-control + init. with the paper's choice "
+            "(success, score) | change from the project's |", "|---|---|---|---|---|---|"]
+    for what, paper, ours, why, variant in DEVIATIONS:
+        if variant is None or not (variant == "privileged" or exists(variant)):
+            effect, delta = "not isolated", "–"
+        else:
+            if variant == "privileged":
+                r, c = base, PRIVILEGED
+            else:
+                r, c = load(variant), H
+            s, v = mean_of(r, c), mean_of(r, c, "avg_score")
+            s0, v0 = mean_of(base, H), mean_of(base, H, "avg_score")
+            effect = f"{pm(r['aggregate'][c]['success_rate'])}, {f3(v)} (`{variant}`)"
+            delta = ("n/a" if None in (s, v, s0, v0)
+                     else f"{s - s0:+.3f} success, {v - v0:+.3f} score")  # type: ignore[operator]
+        rows.append(f"| {what} | {paper} | {ours} | {why} | {effect} | {delta} |")
+    rows += ["", "Each variant changes one choice back to the paper's, everything else as the "
+             "project's defaults, on every training run; its JSON is in `docs/results/`. The "
+             "privileged row is the ablation in Table 1 (the planner given the truth)."]
+    return "\n".join(rows)
+
+
+def selection(_: str) -> str:
+    rows = ["| weights | " + " | ".join(SHORT[c] for c in DEPLOYABLE) + " |",
+            "|---" * (len(DEPLOYABLE) + 1) + "|"]
+    for name, what in (("table1", "selected checkpoints (shipped)"),
+                       ("final_weights", "final weights")):
+        if not exists(name):
+            continue
+        agg = load(name)["aggregate"]
+        rows.append(f"| {what} | " + " | ".join(pm(agg[c]["success_rate"]) for c in DEPLOYABLE
+                                                if c in agg) + " |")
+    rows += ["", "Success rates on Table 1's episodes; `table1.json`, `final_weights.json`."]
+    return "\n".join(rows)
 
 
 BLOCKS: dict[str, tuple[Callable[[str], str], str]] = {
     "table1": (table1, "table1"),
+    "table1_per_run": (table1_per_run, "table1"),
     "table1_failures": (failures, "table1"),
+    "targets": (targets, "table1"),
     "validation": (table1, "validation"),
     "generalisation": (generalisation, ""),
-    "targets": (targets, ""),
     "scores": (scores, ""),
-    "belief_update": (compare((
-        ("table1", "likelihood belief (default), exact perception"),
-        ("consistency", "the paper's ε_v filter, exact perception"),
-        ("speed_noise_0.5", "likelihood belief, σ_v = 0.5 m/s"),
-        ("speed_noise_0.5_consistency", "the paper's ε_v filter, σ_v = 0.5 m/s"),
-        ("ties_to_pi_star", "ties to π* (Algorithm 2 read literally), exact perception"))), ""),
+    "paper_literal": (paper_literal, ""),
+    "selection": (selection, ""),
+    "deviations": (deviations, ""),
 }
 
 _BLOCK = re.compile(r"(<!-- BEGIN (\w+) -->\n)(.*?)(<!-- END \2 -->)", re.S)
@@ -189,7 +321,7 @@ def render(text: str) -> str:
     def one(m: re.Match[str]) -> str:
         name = m.group(2)
         if name not in BLOCKS:
-            raise SystemExit(f"render_results: unknown block {name!r} in {DOC}")
+            raise SystemExit(f"render_results: unknown block {name!r}")
         fn, arg = BLOCKS[name]
         return f"{m.group(1)}{fn(arg)}\n{m.group(4)}"
     return _BLOCK.sub(one, text)
@@ -199,18 +331,21 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--check", action="store_true",
-                    help="do not write; exit 1 if docs/results.md differs from its JSON")
+                    help="do not write; exit 1 if a document differs from its JSON")
     args = ap.parse_args(argv)
-    text = DOC.read_text()
-    new = render(text)
-    if args.check:
+    stale = []
+    for doc in DOCS:
+        text = doc.read_text()
+        new = render(text)
         if new != text:
-            print("render_results: docs/results.md differs from docs/results/*.json; run "
-                  "scripts/render_results.py", file=sys.stderr)
-            return 1
-        return 0
-    DOC.write_text(new)
-    print(f"rendered {len(_BLOCK.findall(text))} tables into {DOC.relative_to(ROOT)}")
+            stale.append(doc)
+            if not args.check:
+                doc.write_text(new)
+        print(f"{'differs' if args.check and new != text else 'rendered'}: "
+              f"{len(_BLOCK.findall(text))} tables in {doc.relative_to(ROOT)}")
+    if args.check and stale:
+        print("render_results: run scripts/render_results.py", file=sys.stderr)
+        return 1
     return 0
 
 

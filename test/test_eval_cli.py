@@ -20,7 +20,7 @@ from contingency_ros.qnetwork import QNetwork
 from contingency_ros.scenario import Scenario
 from contingency_ros.simulator import Simulator
 
-CONTROLLERS = ("pi_star", "pi1", "pi1_rbinit", "hcontrol", "hcontrol_rbinit")
+CONTROLLERS = ("pi_star", "pi1", "pi1_rbinit", "hcontrol", "hcontrol_rbinit", "hcontrol_every")
 # Table 1 of the paper: row label, success rate, average score.
 PAPER = {
     "pi_star": ("π*", "0.496", "-1.200"),
@@ -28,6 +28,8 @@ PAPER = {
     "pi1_rbinit": ("π1 with replay buffer init.", "0.954", "-1.466"),
     "hcontrol": ("H-control without replay buffer init.", "0.890", "-1.380"),
     "hcontrol_rbinit": ("H-control with replay buffer init.", "1.000", "-1.238"),
+    "hcontrol_every": ("H-control with both contingency policies (π1 without and with init.)",
+                       "—", "—"),
 }
 
 
@@ -78,7 +80,7 @@ def test_eval_prints_table_and_writes_json(scenario: Scenario, models: Path, tmp
               f"{paper_score} |"
         assert row in printed.splitlines(), row
     table = [ln for ln in printed.splitlines() if ln.startswith("|")]
-    assert len(table) == 2 + 5                                   # header, rule, five rows
+    assert len(table) == 2 + 6                                  # header, rule, six rows
     # The single-policy rows are what run_policy gives on the same configurations.
     sim = Simulator(scenario)
     initial = sample_initial_configurations(sim, 3, 0)

@@ -118,6 +118,8 @@ def instrumented_run(scenario: Scenario, config: TrainConfig) -> tuple[Contingen
     real_step = trainer.sim.step
 
     def step(state: SimState, action: Any, active: Any = None) -> StepOutcome:
+        if id(state) not in by_state:         # checkpoint selection's held-out episodes
+            return real_step(state, action, active)
         actor = by_state[id(state)]
         name = actor.spec.name
         if name not in speeds:

@@ -236,6 +236,8 @@ def rbinit_run(scenario: Scenario) -> dict[str, Any]:
     real_step = sim.step
 
     def step(state: SimState, action: Any, active: Any = None) -> StepOutcome:
+        if id(state) not in by_state:         # checkpoint selection's held-out episodes
+            return real_step(state, action, active)
         name = by_state[id(state)]
         for i in np.flatnonzero(fresh[name]):
             start[name][i] = (int(state.decision_index[i]), float(state.score[i]))

@@ -1,27 +1,43 @@
-"""docs/results.md cannot drift from its JSON: every table between BEGIN/END markers must be
-exactly what scripts/render_results.py renders from docs/results/*.json."""
+"""docs/results.md and docs/deviations.md cannot drift from their JSON: every table between
+BEGIN/END markers must be exactly what scripts/render_results.py renders from
+docs/results/*.json, and no measured figure may stand outside those tables."""
 
 from __future__ import annotations
 
 import re
 from pathlib import Path
 
+import pytest
 from builders import load_script
 
-DOC = Path(__file__).resolve().parent.parent / "docs" / "results.md"
+DOCS = Path(__file__).resolve().parent.parent / "docs"
+BLOCK = re.compile(r"<!-- BEGIN (\w+) -->\n(.*?)<!-- END \1 -->", re.S)
+# A measured figure: a rate or score with three decimals (0.995, -1.479), as the tables print.
+FIGURE = re.compile(r"(?<![\w.])-?\d\.\d{3}(?!\d)")
 
 
-def test_every_results_table_equals_its_json() -> None:
+@pytest.mark.parametrize("doc", ["results.md", "deviations.md"])
+def test_every_results_table_equals_its_json(doc: str) -> None:
     render = load_script("render_results")
-    text = DOC.read_text()
-    blocks = re.findall(r"<!-- BEGIN (\w+) -->", text)
-    assert {"table1", "generalisation", "targets"} <= set(blocks)
+    text = (DOCS / doc).read_text()
+    assert BLOCK.search(text)
     assert render.render(text) == text, "run: .venv/bin/python scripts/render_results.py"
+
+
+def test_results_has_the_tables_of_table1_and_the_targets() -> None:
+    blocks = {m.group(1) for m in BLOCK.finditer((DOCS / "results.md").read_text())}
+    assert {"table1", "table1_per_run", "targets", "generalisation", "paper_literal"} <= blocks
+
+
+@pytest.mark.parametrize("doc", ["results.md", "deviations.md"])
+def test_no_figure_stands_outside_a_rendered_table(doc: str) -> None:
+    prose = BLOCK.sub("", (DOCS / doc).read_text())
+    assert not FIGURE.findall(prose), f"figures typed by hand in docs/{doc}"
 
 
 def test_a_changed_figure_is_caught() -> None:
     render = load_script("render_results")
-    text = DOC.read_text()
+    text = (DOCS / "results.md").read_text()
     m = re.search(r"<!-- BEGIN table1 -->\n(.*?)<!-- END table1 -->", text, re.S)
     assert m is not None
     first_rate = re.search(r"\| (\*\*)?(\d\.\d{3})", m.group(1))

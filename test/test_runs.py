@@ -63,7 +63,7 @@ def test_find_runs_sorts_by_seed_and_explains_what_is_missing(runs_dir: Path,
     with pytest.raises(RunsError, match="no run directories"):
         find_runs(tmp_path)
     (tmp_path / "seed3").mkdir()
-    with pytest.raises(RunsError, match="seed3.*pi_star.safetensors"):
+    with pytest.raises(RunsError, match=r"seed3.*pi_star\.safetensors"):
         find_runs(tmp_path)
     with pytest.raises(RunsError, match="final"):
         find_runs(runs_dir, final_weights=True)

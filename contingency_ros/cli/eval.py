@@ -26,7 +26,8 @@ from pathlib import Path
 from .. import paper_literal
 from ..checkpoint import CheckpointError
 from ..evaluation import (
-    CONTROLLERS,
+    DEFAULT_CONTROLLERS,
+    EVERY,
     KNOWN_CONTROLLERS,
     PRIVILEGED,
     EvalSpec,
@@ -43,7 +44,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="contingency-eval", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3],
-                    help="evaluation seeds, each drawing --configs configurations (default: 0 1 2 3, as the paper's 4 runs)")
+                    help="evaluation seeds, each drawing --configs configurations (default: "
+                         "0 1 2 3, as the paper's 4 runs)")
     ap.add_argument("--configs", type=int, default=200,
                     help="sampled environment configurations per run (default 200)")
     ap.add_argument("--models", type=Path, default=DEFAULT_MODELS,
@@ -56,9 +58,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--final-weights", action="store_true",
                     help="with --runs: each run's final weights (DIR/seed<S>/final/) instead of "
                          "its selected checkpoints, to measure what checkpoint selection does")
-    ap.add_argument("--controllers", nargs="+", default=list(CONTROLLERS),
+    ap.add_argument("--controllers", nargs="+", default=list(DEFAULT_CONTROLLERS),
                     choices=KNOWN_CONTROLLERS,
-                    help="subset of controllers to evaluate (default: the five of Table 1)")
+                    help="subset of controllers to evaluate (default: the five of Table 1 and "
+                         f"{EVERY}, H-control with both contingency policies)")
     ap.add_argument("--privileged", action="store_true",
                     help=f"also evaluate {PRIVILEGED}: H-control + init. given the true desired "
                          "speeds, every target and the epsilon_v filter (what perception costs)")
