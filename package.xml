@@ -9,7 +9,17 @@
   <maintainer email="dev@contingency-ros.invalid">contingency_ros developers</maintainer>
   <license>Apache-2.0</license>
 
+  <!-- Every package the code imports (checked by test/test_packaging.py). Python libraries
+       by their rosdep keys; those without a key for Ubuntu noble (Jazzy) are installed by
+       pip and listed in the README: numba, safetensors, mcap, mcap-ros2-support, zstandard,
+       lz4. torch, gymnasium and matplotlib are only for training and plotting (pip extras
+       `train` and `plot`): the nodes do not import them. -->
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>launch</exec_depend>
+  <exec_depend>launch_ros</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>std_srvs</exec_depend>
   <exec_depend>contingency_msgs</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
@@ -20,8 +30,11 @@
   <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>python3-tqdm</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
+  <test_depend>sensor_msgs</test_depend>
+  <test_depend>python3-matplotlib</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

@@ -26,31 +26,41 @@ setup(
     description="Hierarchical contingency planning for an unprotected left turn, on ROS 2 Jazzy",
     packages=find_packages(include=[PACKAGE, f"{PACKAGE}.*", "sim_node", "policy_nodes",
                                     "planner_node", "recorder_node"]),
+    # The packages sit at the top of the checkout. Naming it as the package root lets
+    # `pip install -e .` put the checkout on sys.path (setuptools' lenient editable mode)
+    # rather than install an import finder, which setuptools announces with a notice box.
+    package_dir={"": "."},
     package_data={PACKAGE: ["py.typed", "scenarios/*.yaml"]},
     data_files=data_files,
     python_requires=">=3.10",
+    # What the library, the nodes and contingency-bag need (package.xml lists the same by
+    # rosdep key). Policies act in numpy from safetensors weights: torch is for training only.
     install_requires=[
         "numpy>=1.26",
         "numba>=0.60",
         "pyyaml>=6",
-        "torch==2.13.0",
         "safetensors>=0.4",
-        "gymnasium>=1.0",
         "tqdm>=4.66",
-        "matplotlib>=3.8",
         "mcap>=1.2",
         "mcap-ros2-support>=0.5",
+        "zstandard>=0.22",
+        "lz4>=4",
     ],
     extras_require={
         "ros": ["ros-jazzy-rclpy[fastrtps]", "ros-jazzy-common-interfaces"],
-        "test": ["pytest>=8", "pytest-timeout>=2.3", "ruff>=0.6", "mypy>=1.10", "types-PyYAML", "rosbags>=0.10"],
+        # contingency-train (and its curves), the Gymnasium env, checks against torch.
+        # torch is pinned to the CPU build on local disk; an unpinned torch pulls a CUDA build.
+        "train": ["torch==2.13.0", "gymnasium>=1.0", "matplotlib>=3.8"],
+        # contingency-bag plot, scripts/draw_scenario.py, scripts/render_results.py.
+        "plot": ["matplotlib>=3.8"],
+        "test": ["pytest>=8", "pytest-timeout>=2.3", "ruff>=0.6", "mypy>=1.10", "types-PyYAML",
+                 "rosbags>=0.10"],
         "bench": ["stable-baselines3>=2.3"],
     },
     zip_safe=True,
     maintainer="contingency_ros developers",
     maintainer_email="dev@contingency-ros.invalid",
     license="Apache-2.0",
-    tests_require=["pytest"],
     entry_points={
         "console_scripts": [
             "contingency-demo = contingency_ros.cli.demo:main",

@@ -14,21 +14,34 @@ Three stacks of real processes (sim_node, two policy_nodes, planner_node with M 
   jitter = how late each step runs after its scheduled instant, measured by the sim on its
   monotonic clock and reported (every sample) in its /diagnostics summaries; p50/p99 over the
   window. Also shown: |inter-arrival time of /sim/scene at the probe - 100 ms|, which adds the
-  delivery and the probe's own scheduling.
+  delivery and the probe's own scheduling;
+* start-up: wall time from starting the stack (the command's process) to the first
+  /planner/command at a probe in this process (subscribed before the start), for
+  `contingency-stack --episodes 0` and for `ros2 launch contingency_ros contingency.launch.py`
+  (median and worst of --startup-runs each; episodes run until the Ctrl-C, so that a probe
+  whose discovery of the planner is late still sees a command: it then counts late). The
+  launch needs the real ros2 tools and a non-editable install of the package: the test venv
+  that test/test_ros2_cli.py builds (.venv/ros2cli-test-venv, from the ros2 tools kit and
+  scripts/install.sh) or --launch-venv; without one the launch row is skipped with the reason.
+  Every run is stopped with SIGINT to its process group (Ctrl-C) once the first command
+  arrived, and must leave no process behind.
 
 Checkpoints: --models DIR (default models/ if its pi_star and pi1_rbinit fit the scenario, else
 random-weight policies written to a temporary directory; the weights change the episodes, hence
 how often the belief's support is enumerated, not the machinery's cost per message).
 
 Prints a table, then one JSON line with lockstep_decisions_per_s, obs_to_cmd_p99_ms,
-realtime_jitter_p99_ms (and more).
+realtime_jitter_p99_ms, stack_first_command_s, launch_first_command_s (and more).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
+import signal
+import subprocess
 import sys
 import tempfile
 import time
@@ -40,7 +53,9 @@ import numpy as np
 from contingency_ros.cli.stack import Stack, build_parser
 from contingency_ros.ros.paths import SOURCE_ROOT
 
-TARGETS = {"lockstep_decisions_per_s": ">= 150", "realtime_jitter_p99_ms": "<= 5"}
+TARGETS = {"lockstep_decisions_per_s": ">= 150", "realtime_jitter_p99_ms": "<= 5",
+           "first_command_s": "<= 3"}
+DEFAULT_LAUNCH_VENV = SOURCE_ROOT / ".venv" / "ros2cli-test-venv"
 
 
 def cpu_seconds(pid: int) -> float:
@@ -181,6 +196,178 @@ def realtime(args: argparse.Namespace) -> dict[str, Any]:
             "skipped_ticks": skipped[-1] if skipped else None}
 
 
+# ------------------------------------------------------------------------------ start-up
+class CommandProbe:
+    """A subscription to /planner/command in this process, on ``domain``: the first arrival's
+    monotonic time."""
+
+    def __init__(self, domain: int) -> None:
+        import rclpy
+        from geometry_msgs.msg import AccelStamped
+        from rclpy.experimental import EventsExecutor
+        from rclpy.signals import SignalHandlerOptions
+
+        from contingency_ros.ros import qos, topics
+
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, domain_id=domain,
+                   signal_handler_options=SignalHandlerOptions.NO)
+        self.node = rclpy.create_node("bench_first_command", context=self.context)
+        self.first: float | None = None
+        self.node.create_subscription(AccelStamped, topics.COMMAND, self._on_command, qos.STATE)
+        self.executor = EventsExecutor(context=self.context)
+        self.executor.add_node(self.node)
+
+    def _on_command(self, msg: Any) -> None:
+        if self.first is None:
+            self.first = time.monotonic()
+
+    def spin(self, seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self.executor.spin_once(timeout_sec=0.02)
+
+    def close(self) -> None:
+        import rclpy
+
+        self.executor.shutdown()
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+
+
+def _reset_sigint() -> None:
+    # Started from a non-interactive shell with `&`, SIGINT may be ignored here and in every
+    # child: `ros2 launch` would never see the Ctrl-C (ROS_NOTES).
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
+def _session_alive(sid: int) -> list[str]:
+    out = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        with contextlib.suppress(OSError, IndexError):
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+            if fields[0] != "Z" and int(fields[3]) == sid:
+                out.append(stat.parent.name)
+    return out
+
+
+def time_to_first_command(argv: list[str], env: dict[str, str], domain: int, cwd: Path,
+                          log: Path, timeout_s: float) -> float | None:
+    """Seconds from starting ``argv`` (in its own session) to the first /planner/command at a
+    probe that was up before it; None if none came within ``timeout_s``. The run is then
+    stopped with SIGINT to its group (SIGKILL after 20 s) and checked to leave nothing."""
+    probe = CommandProbe(domain)
+    try:
+        probe.spin(0.3)             # the probe's own participant is not the stack's start-up
+        with open(log, "wb") as out:
+            t0 = time.monotonic()
+            proc = subprocess.Popen(argv, env=env, cwd=cwd, stdin=subprocess.DEVNULL,
+                                    stdout=out, stderr=subprocess.STDOUT,
+                                    start_new_session=True, preexec_fn=_reset_sigint)
+        try:
+            while (probe.first is None and proc.poll() is None
+                   and time.monotonic() - t0 < timeout_s):
+                probe.executor.spin_once(timeout_sec=0.01)
+            first = probe.first
+        finally:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(proc.pid, signal.SIGINT)
+            try:
+                proc.wait(timeout=20.0)
+            except subprocess.TimeoutExpired:
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait()
+                print(f"{argv[0]}: still running 20 s after SIGINT (killed); log {log}",
+                      file=sys.stderr)
+            end = time.monotonic() + 10.0
+            while (left := _session_alive(proc.pid)) and time.monotonic() < end:
+                time.sleep(0.05)
+            if left:
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(proc.pid, signal.SIGKILL)
+                print(f"{argv[0]}: processes {left} left after the run (killed)", file=sys.stderr)
+    finally:
+        probe.close()
+    if first is None:
+        print(f"no /planner/command within {timeout_s:g} s of starting {' '.join(argv[:3])}; "
+              f"last lines of {log}:\n{log.read_text(errors='replace')[-2000:]}",
+              file=sys.stderr)
+        return None
+    return first - t0
+
+
+def launch_venv(path: Path) -> tuple[Path | None, str]:
+    """The venv to run `ros2 launch` from, and a note (why there is none, or how fresh its
+    install of the package is)."""
+    ros2 = path / "bin" / "ros2"
+    if not ros2.exists():
+        return None, (f"no {ros2}: run test/test_ros2_cli.py once (it builds that venv from "
+                      "the ros2 tools kit with a non-editable install), or pass --launch-venv")
+    if not (path / "share" / "contingency_ros" / "launch" / "contingency.launch.py").exists():
+        return None, f"{path} has no non-editable install of contingency_ros (scripts/install.sh)"
+    try:
+        sys.path.insert(0, str(SOURCE_ROOT / "test"))
+        from test_ros2_cli import _inputs_key
+
+        stamp_file = path / ".ros2cli-test-inputs"
+        stamp = stamp_file.read_text().strip() if stamp_file.exists() else ""
+        note = ("its install matches the checkout" if stamp == _inputs_key() else
+                "installed from an earlier state of the checkout (test_ros2_cli.py refreshes it)")
+    except Exception as exc:     # the test module moved: the venv still runs
+        note = f"freshness unknown ({type(exc).__name__})"
+    return path, note
+
+
+def launch_env(venv: Path, domain: int, log_dir: Path) -> dict[str, str]:
+    """A user's shell after a colcon-style install: AMENT_PREFIX_PATH, the ROS_ variables, no
+    activated venv (no venv's bin on PATH, none of this venv's bootstrap variables)."""
+    def is_venv_bin(d: str) -> bool:
+        return bool(d) and (Path(d).parent / "pyvenv.cfg").exists()
+
+    env = {k: os.environ[k] for k in ("HOME", "LANG", "LC_ALL", "TMPDIR", "USER")
+           if k in os.environ}
+    env.update(PATH=os.pathsep.join(d for d in os.environ.get("PATH", "").split(os.pathsep)
+                                    if d and not is_venv_bin(d)),
+               AMENT_PREFIX_PATH=str(venv), ROS_DOMAIN_ID=str(domain),
+               ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", ROS_LOG_DIR=str(log_dir),
+               PYTHONUNBUFFERED="1")
+    return env
+
+
+def startup(args: argparse.Namespace) -> dict[str, Any]:
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    root = Path(args.log_dir) / "startup"
+    out: dict[str, Any] = {"stack": [], "launch": [], "launch_note": ""}
+    stack_bin = Path(sys.executable).parent / "contingency-stack"
+    domain = args.domain + 2
+    for i in range(args.startup_runs):
+        d = root / f"stack{i}"
+        d.mkdir(parents=True, exist_ok=True)
+        env = {k: v for k, v in os.environ.items() if k != "ROS_DOMAIN_ID"}
+        env.update(ROS_LOG_DIR=str(d / "ros"), PYTHONUNBUFFERED="1")
+        argv = [str(stack_bin), "--episodes", "0", "--domain-id", str(domain + i),
+                "--log-dir", str(d / "nodes"), "--quiet"]
+        if args.models is not None:
+            argv += ["--models", str(args.models)]
+        out["stack"].append(time_to_first_command(argv, env, domain + i, d, d / "out.log",
+                                                  args.startup_timeout))
+    venv, note = launch_venv(args.launch_venv)
+    out["launch_note"] = note
+    if venv is None:
+        print(f"launch row skipped: {note}", file=sys.stderr)
+        return out
+    domain += args.startup_runs
+    for i in range(args.startup_runs):
+        d = root / f"launch{i}"
+        d.mkdir(parents=True, exist_ok=True)
+        argv = [str(venv / "bin" / "ros2"), "launch", "contingency_ros", "contingency.launch.py"]
+        out["launch"].append(time_to_first_command(
+            argv, launch_env(venv, domain + i, d / "ros"), domain + i, d, d / "out.log",
+            args.startup_timeout))
+    return out
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -188,8 +375,16 @@ def main() -> int:
     ap.add_argument("--window-s", type=float, default=8.0, help="measurement windows (s)")
     ap.add_argument("--warmup-s", type=float, default=3.0)
     ap.add_argument("--realtime-s", type=float, default=20.0)
-    ap.add_argument("--domain", type=int, default=150, help="first of two ROS domain ids")
+    ap.add_argument("--domain", type=int, default=150,
+                    help="first of the ROS domain ids (2 + 2 x --startup-runs)")
     ap.add_argument("--log-dir", default=None)
+    ap.add_argument("--startup-runs", type=int, default=3,
+                    help="start-ups measured per command (0: skip the start-up rows)")
+    ap.add_argument("--startup-timeout", type=float, default=60.0,
+                    help="seconds to wait for a run's first command")
+    ap.add_argument("--launch-venv", type=Path, default=DEFAULT_LAUNCH_VENV,
+                    help="venv with the ros2 tools and a non-editable install of the package "
+                         f"(default {DEFAULT_LAUNCH_VENV})")
     args = ap.parse_args()
     tmp = tempfile.TemporaryDirectory(prefix="ros-loop-")
     if args.models is None:
@@ -197,10 +392,26 @@ def main() -> int:
     args.log_dir = args.log_dir or tmp.name
     ls = lockstep(args)
     rt = realtime(args)
+    su: dict[str, Any] = (startup(args) if args.startup_runs > 0 else
+                          {"stack": [], "launch": [], "launch_note": "not measured"})
     lat, late, arr = ls["latency_ms"], rt["lateness_ms"], rt["jitter_ms"]
 
     def pct(a: np.ndarray, q: float) -> float:
         return float(np.percentile(a, q)) if a.size else float("nan")
+
+    def startup_cell(runs: list[float | None]) -> str:
+        if not runs:
+            return "skipped"
+        ok = [r for r in runs if r is not None]
+        missed = len(runs) - len(ok)
+        if not ok:
+            return f"no command in {len(runs)} run(s)"
+        return (f"{float(np.median(ok)):.2f} (worst {max(ok):.2f}, {len(runs)} runs"
+                + (f", {missed} without a command" if missed else "") + ")")
+
+    def median(runs: list[float | None]) -> float | None:
+        ok = [r for r in runs if r is not None]
+        return round(float(np.median(ok)), 3) if ok and len(ok) == len(runs) else None
 
     rows = [
         ("lockstep decisions/s (M = 200)", f"{ls['decisions_per_s']:.1f}",
@@ -217,6 +428,10 @@ def main() -> int:
         *[(f"  idle {k}", f"{v:.1f}", "") for k, v in rt["idle_cpu"].items()],
         ("lockstep CPU, all nodes (% of a core)", f"{sum(ls['cpu'].values()):.1f}", ""),
         *[(f"  lockstep {k}", f"{v:.1f}", "") for k, v in ls["cpu"].items()],
+        ("start -> first command, contingency-stack (s)", startup_cell(su["stack"]),
+         TARGETS["first_command_s"]),
+        ("start -> first command, ros2 launch (s)", startup_cell(su["launch"]),
+         TARGETS["first_command_s"]),
     ]
     load = os.getloadavg()[0]
     print(f"ROS 2 loop, {os.cpu_count()} cores (load average {load:.2f} before the run), "
@@ -226,6 +441,8 @@ def main() -> int:
     print(f"|{'-' * (width + 2)}|------:|--------|")
     for name, value, target in rows:
         print(f"| {name:{width}s} | {value} | {target} |")
+    if su["launch_note"]:
+        print(f"ros2 launch from {args.launch_venv}: {su['launch_note']}")
     print(json.dumps({
         "lockstep_decisions_per_s": round(ls["decisions_per_s"], 1),
         "obs_to_cmd_p50_ms": round(pct(lat, 50), 3), "obs_to_cmd_p99_ms": round(pct(lat, 99), 3),
@@ -234,7 +451,12 @@ def main() -> int:
         "scene_interarrival_jitter_p99_ms": round(pct(arr, 99), 3),
         "idle_cpu_percent": round(sum(rt["idle_cpu"].values()), 2),
         "lockstep_fallback_decisions": ls["fallback_decisions"],
-        "realtime_late_commands": rt["late_commands"]}))
+        "realtime_late_commands": rt["late_commands"],
+        "stack_first_command_s": median(su["stack"]),
+        "launch_first_command_s": median(su["launch"]),
+        "stack_first_command_runs_s": [None if r is None else round(r, 3) for r in su["stack"]],
+        "launch_first_command_runs_s": [None if r is None else round(r, 3)
+                                        for r in su["launch"]]}))
     return 0
 
 

@@ -44,3 +44,7 @@ planner_node:
     graph_poll_period_s: 0.25   # wall s between looks for policies arriving or leaving
     samples: 0                  # M; 0 = the scenario's planner.samples (200)
     seed: 0                     # the planner's own sampling seed (contingency-stack: --seed)
+    policies:                   # the only policies that may drive: "name:role[:sha256prefix]"
+      - "pi_star:optimal"       # (the policy sections above); a listed policy declaring
+      - "pi1:contingency"       # another role or weights is refused, an unlisted one ignored
+    allow_unlisted_policies: false   # true: experiments with policies not listed

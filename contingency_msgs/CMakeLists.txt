@@ -10,6 +10,14 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/PerceivedScene.msg"
   "msg/TargetTruth.msg"
   "msg/GroundTruth.msg"
+  "msg/PolicyEstimate.msg"
+  "msg/TargetBelief.msg"
+  "msg/PlannerDecision.msg"
+  "msg/PolicyAction.msg"
+  "msg/PolicyDescription.msg"
+  "msg/PolicyStatus.msg"
+  "msg/PlannerPolicies.msg"
+  "msg/EpisodeEvent.msg"
   DEPENDENCIES std_msgs
 )
 

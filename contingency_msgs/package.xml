@@ -4,8 +4,11 @@
   <name>contingency_msgs</name>
   <version>0.1.0</version>
   <description>Messages of the contingency_ros stack: the scene the planner may perceive
-    (PerceivedScene, PerceivedTarget) and the simulator's hidden ground truth (GroundTruth,
-    TargetTruth) for recording and evaluation.</description>
+    (PerceivedScene, PerceivedTarget), the simulator's hidden ground truth (GroundTruth,
+    TargetTruth) for recording and evaluation, the episode events (EpisodeEvent), the policies'
+    descriptions and actions (PolicyDescription, PolicyAction) and the planner's decisions and
+    view of the policies (PlannerDecision, PolicyEstimate, TargetBelief,
+    PlannerPolicies, PolicyStatus).</description>
   <maintainer email="dev@contingency-ros.invalid">contingency_ros developers</maintainer>
   <license>Apache-2.0</license>
 

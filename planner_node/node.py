@@ -18,9 +18,11 @@ the action the chosen policy node served for this label if it arrives within
 ``action_deadline_s`` (wall) of the scene and agrees with the mirror; otherwise the mirror's
 action (``"source": "mirror"``, with the reason). With no usable policy the safe fallback
 (``SafeFallbackPolicy``) drives (``"source": "fallback"``), reported in the decision message and
-on /diagnostics. The controller starts afresh at the first scene of each episode, with the
-sampling stream ``planner_rng(seed, episode)`` of its own ``seed`` parameter; with the sim's
-seed, the stack in lockstep reproduces offline H-control episode by episode.
+on /diagnostics. These rules (scene and observation order, the observation check, which action
+becomes the command) are ``contingency_ros.ros.arbitration``'s; this node is the wiring. The
+controller starts afresh at the first scene of each episode, with the sampling stream
+``planner_rng(seed, episode)`` of its own ``seed`` parameter; with the sim's seed, the stack in
+lockstep reproduces offline H-control episode by episode.
 
 The command is the chosen policy's action on the observation of the planner's *estimate* of
 the scene (what its rollouts started from). With exact perception that is the observation the
@@ -32,88 +34,67 @@ from __future__ import annotations
 
 import json
 import time
-from collections import Counter, OrderedDict
+from collections import Counter
 from collections.abc import Mapping
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from geometry_msgs.msg import AccelStamped
-from numpy.typing import NDArray
 from rclpy.event_handler import QoSLivelinessChangedInfo, SubscriptionEventCallbacks
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.serialization import serialize_message
 from rclpy.subscription import Subscription
-from std_msgs.msg import Float32MultiArray, String, UInt8MultiArray
+from std_msgs.msg import Float32MultiArray, UInt8MultiArray
 
-from contingency_msgs.msg import PerceivedScene
-from contingency_ros.controller import ControlStep, HierarchicalController
+from contingency_msgs.msg import PerceivedScene, PlannerDecision, PlannerPolicies, PolicyAction
+from contingency_msgs.msg import PolicyDescription as PolicyDescriptionMsg
+from contingency_ros.controller import HierarchicalController
 from contingency_ros.episodes import episode_initial_state, planner_rng
 from contingency_ros.perception import Perception
 from contingency_ros.planner import ContingencyPlanner
 from contingency_ros.ros import qos, topics
+from contingency_ros.ros.arbitration import (
+    CommandArbiter,
+    ObservationCheck,
+    Pending,
+    Planned,
+    SceneOrder,
+    Verdict,
+    bounded_put,
+)
 from contingency_ros.ros.convert import (
     MessageError,
     Scene,
     SceneCodec,
-    ServedAction,
     command_msg,
-    json_msg,
+    decision_msg,
     parse_action,
-    parse_json,
+    parse_description,
     parse_observation,
     parse_weights,
+    planner_policies_msg,
 )
 from contingency_ros.ros.diagnostics import ERROR, OK, WARN, Diagnostics
 from contingency_ros.ros.registry import (
+    DEFAULT_POLICIES,
+    POLICY_ENTRY_FORMAT,
     DescriptionError,
     PolicyDescription,
+    PolicyList,
+    PolicyListError,
     PolicyRecord,
     PolicyRegistry,
-    served_distrust,
 )
 from contingency_ros.ros.runtime import (
+    ParameterError,
     declare,
     describe,
     guarded,
     scenario_parameter,
 )
-from contingency_ros.ros.topics import Label
 from contingency_ros.scripted import SafeFallbackPolicy
 from contingency_ros.simulator import Simulator
-
-KEEP_LABELS = 8     # served actions / observations kept per policy, newest labels
-
-
-def _bounded_put(d: OrderedDict[Label, Any], key: Label, value: Any) -> None:
-    d[key] = value
-    while len(d) > KEEP_LABELS:
-        d.popitem(last=False)
-
-
-@dataclass(frozen=True)
-class Planned:
-    """A policy as a decision planned with it: its mirror's digest and its process then."""
-
-    record: PolicyRecord
-    name: str
-    role: str
-    digest: str
-    instance: str | None
-
-
-@dataclass
-class Pending:
-    """A decision planned, waiting (at most until ``deadline``) for the chosen node's action."""
-
-    scene: Scene
-    received: float                     # wall time the scene arrived
-    deadline: float
-    step: ControlStep
-    used: list[Planned]                 # the policies planned over, in order
-    chosen: Planned | None              # None: fallback
-    planned: float = 0.0                # wall time act() returned
 
 
 class PlannerNode(Node):
@@ -126,6 +107,7 @@ class PlannerNode(Node):
     seed: int
     allow_other_scenario: bool
     diagnostics_period_s: float
+    allowed: PolicyList
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("planner_node", **kwargs)
@@ -133,6 +115,7 @@ class PlannerNode(Node):
         self.scenario = scenario_parameter(self.scenario_path)
         self.sim = Simulator(self.scenario)
         self.codec = SceneCodec(self.scenario.ego.max_speed_mps)
+        self.decision_dt_s = self.scenario.timing.decision_dt_s
         self.perception = Perception(self.sim)
         self.fallback = SafeFallbackPolicy(self.sim)
         self.controller = HierarchicalController(
@@ -140,24 +123,22 @@ class PlannerNode(Node):
             ContingencyPlanner(self.sim, self.samples or None))
         self.diag = Diagnostics(self)
         self.pub_command = self.create_publisher(AccelStamped, topics.COMMAND, qos.STATE)
-        self.pub_decision = self.create_publisher(String, topics.DECISION, qos.DECISION)
-        self.pub_policies = self.create_publisher(String, topics.PLANNER_POLICIES, qos.LATCHED)
+        self.pub_decision = self.create_publisher(PlannerDecision, topics.DECISION,
+                                                  qos.DECISION)
+        self.pub_policies = self.create_publisher(PlannerPolicies, topics.PLANNER_POLICIES,
+                                                  qos.LATCHED)
         self.create_subscription(PerceivedScene, topics.SCENE, guarded(self, self._on_scene),
                                  qos.STATE)
         self.create_subscription(Float32MultiArray, topics.OBSERVATION,
                                  guarded(self, self._on_observation), qos.STATE)
         self.add_post_set_parameters_callback(self._apply_change)
 
-        self.registry = PolicyRegistry(self.liveliness_lease_s, self._decode)
+        self.registry = PolicyRegistry(self.liveliness_lease_s, self._decode, self.allowed)
         self.subscriptions_of: dict[str, dict[str, Subscription]] = {}
         self._resets_logged: dict[str, int] = {}
-        self.episode: int | None = None          # of the latest scene
-        self.last_label: Label | None = None
-        self.last_stamp_ns = -1
-        self.pending: Pending | None = None
-        self.wire_obs: OrderedDict[Label, NDArray[np.float32]] = OrderedDict()
-        self.scene_obs: OrderedDict[Label, NDArray[np.float32]] = OrderedDict()
-        self.obs_checked: OrderedDict[Label, bool] = OrderedDict()
+        self.order = SceneOrder()
+        self.observations = ObservationCheck(self.diag.problem)
+        self.arbiter = CommandArbiter(self.observations)
         self.sources: Counter[str] = Counter()
         self.decisions = 0
         self.next_poll = 0.0
@@ -198,6 +179,18 @@ class PlannerNode(Node):
         self.diagnostics_period_s = declare(self, "diagnostics_period_s", 1.0, describe(
             "Wall seconds between status summaries on /diagnostics.",
             float_range=(0.05, 3600.0)))
+        entries = declare(self, "policies", list(DEFAULT_POLICIES), describe(
+            f"The policies allowed to drive, one '{POLICY_ENTRY_FORMAT}' entry each (role: "
+            "optimal, contingency or other; sha256prefix: 8 to 64 hex digits the weights' "
+            "digest must start with). An unlisted policy is ignored, a listed one declaring "
+            "another role or weights is refused.", read_only=True))
+        allow_unlisted = declare(self, "allow_unlisted_policies", False, describe(
+            "Experiments only: mirror and plan with policies not in 'policies' too, with the "
+            "role they declare (listed ones are still checked).", read_only=True))
+        try:
+            self.allowed = PolicyList.parse(entries, allow_unlisted)
+        except PolicyListError as exc:
+            raise ParameterError(f"parameter 'policies': {exc}") from None
 
     def _apply_change(self, params: list[Parameter]) -> None:
         for p in params:
@@ -213,19 +206,29 @@ class PlannerNode(Node):
         self.controller.act(self.perception.sense(state, rng, 0, float(
             self.sim.accelerations_mps2[0])), policies=[self.fallback])
         self.controller.reset()
-        for msg in (AccelStamped(), String(data="{}")):
+        for msg in (AccelStamped(), PlannerDecision(), PlannerPolicies()):
             serialize_message(msg)
         import contingency_ros.checkpoint  # noqa: F401 - torch loads now, not at the first mirror
 
     # ------------------------------------------------------------------------- policies
     def _poll_graph(self) -> None:
         now = time.monotonic()
+        unlisted: list[str] = []
         for topic, types in self.get_topic_names_and_types():
             parsed = topics.parse_policy_topic(topic)
             if (parsed is None or parsed[1] != "description" or parsed[0] in self.registry
-                    or "std_msgs/msg/String" not in types or self.count_publishers(topic) == 0):
+                    or topics.DESCRIPTION_TYPE not in types or self.count_publishers(topic) == 0):
+                continue
+            if not self.registry.admits(parsed[0]):
+                unlisted.append(parsed[0])      # never subscribed to: it cannot drive
                 continue
             self._add_entry(parsed[0])
+        for name in self.registry.note_unlisted(unlisted):
+            self.diag.problem("unlisted_policy", f"policy {name} publishes "
+                              f"{topics.policy_topic(name, 'description')} but is not in the "
+                              f"planner's policies parameter ({self.allowed}): ignored. Add "
+                              f"'{name}:<role>' to it, or set allow_unlisted_policies for "
+                              "experiments", WARN, values={"policy": name})
         for rec in list(self.registry.records.values()):
             infos = self.get_publishers_info_by_topic(topics.policy_topic(rec.name, "action"))
             rec.on_publishers(bytes(i.endpoint_gid) for i in infos)
@@ -244,7 +247,7 @@ class PlannerNode(Node):
         def on_weights(msg: UInt8MultiArray) -> None:
             self._on_weights(rec, msg)
 
-        def on_action(msg: Float32MultiArray) -> None:
+        def on_action(msg: PolicyAction) -> None:
             self._on_action(rec, msg)
 
         events = SubscriptionEventCallbacks(liveliness=guarded(self, on_liveliness))
@@ -253,7 +256,7 @@ class PlannerNode(Node):
                 UInt8MultiArray, topics.policy_topic(name, "weights"), guarded(self, on_weights),
                 qos.LATCHED),
             "action": self.create_subscription(
-                Float32MultiArray, topics.policy_topic(name, "action"), guarded(self, on_action),
+                PolicyAction, topics.policy_topic(name, "action"), guarded(self, on_action),
                 qos.action_subscription(self.liveliness_lease_s), event_callbacks=events),
         }
         self._subscribe_description(rec)
@@ -266,11 +269,11 @@ class PlannerNode(Node):
         if "description" in subs:
             self.destroy_subscription(subs.pop("description"))
 
-        def on_description(msg: String) -> None:
+        def on_description(msg: PolicyDescriptionMsg) -> None:
             self._on_description(rec, msg)
 
         subs["description"] = self.create_subscription(
-            String, topics.policy_topic(rec.name, "description"),
+            PolicyDescriptionMsg, topics.policy_topic(rec.name, "description"),
             guarded(self, on_description), qos.LATCHED)
 
     def _remove_entry(self, rec: PolicyRecord, why: str) -> None:
@@ -292,14 +295,17 @@ class PlannerNode(Node):
         self._log_reset(rec)
         self._publish_policies(time.monotonic())
 
-    def _on_description(self, rec: PolicyRecord, msg: String) -> None:
+    def _on_description(self, rec: PolicyRecord, msg: PolicyDescriptionMsg) -> None:
         try:
-            desc = PolicyDescription.parse(parse_json(msg, f"policy {rec.name} description"),
-                                           rec.name)
+            desc = PolicyDescription.parse(
+                parse_description(msg, f"policy {rec.name} description"), rec.name)
         except (MessageError, DescriptionError) as exc:
             self.diag.problem("bad_description", str(exc), values={"policy": rec.name})
             return
         rec.on_description(desc)
+        if rec.disallowed is not None:
+            self.diag.problem("refused_policy", rec.disallowed, ERROR,
+                              values={"policy": rec.name})
         self._try_mirror(rec)
 
     def _on_weights(self, rec: PolicyRecord, msg: UInt8MultiArray) -> None:
@@ -345,13 +351,13 @@ class PlannerNode(Node):
         if text != self._published_policies:
             self._published_policies = text
             listing["wall_time_s"] = time.time()
-            self.pub_policies.publish(json_msg(listing))
+            self.pub_policies.publish(planner_policies_msg(listing))
             if listing["usable"] != self._logged_usable:
                 self._logged_usable = listing["usable"]
                 self.get_logger().info(f"usable policies: "
                                        f"{listing['usable'] or 'none (fallback)'}")
 
-    def _on_action(self, rec: PolicyRecord, msg: Float32MultiArray) -> None:
+    def _on_action(self, rec: PolicyRecord, msg: PolicyAction) -> None:
         try:
             served = parse_action(msg, self.sim.n_actions)
         except MessageError as exc:
@@ -363,19 +369,19 @@ class PlannerNode(Node):
         if rec.resets != resets:
             self._log_reset(rec)
             self._publish_policies(time.monotonic())
-        _bounded_put(rec.actions, served.label, served)
-        p = self.pending
-        if p is not None and p.chosen is not None and p.chosen.record is rec \
-                and p.scene.label == served.label:
-            self._finish(served)
+        bounded_put(rec.actions, served.label, served)
+        self._finish(self.arbiter.on_served(rec, served))
 
     # ---------------------------------------------------------------------- episodes, scenes
+    @property
+    def episode(self) -> int | None:
+        """The episode of the latest scene."""
+        return self.order.episode
+
     def _begin_episode(self, episode: int) -> None:
-        self.episode = episode
+        self.order.begin_episode(episode)
         self.controller.reset()
         self.controller.rng = planner_rng(self.seed, episode)
-        self.last_label = Label(episode, -1)
-        self.last_stamp_ns = -1
 
     def _on_observation(self, msg: Float32MultiArray) -> None:
         try:
@@ -383,33 +389,9 @@ class PlannerNode(Node):
         except MessageError as exc:
             self.diag.problem("bad_observation", str(exc))
             return
-        if label in self.wire_obs:
-            self.diag.problem("duplicate_label", f"observation {label} received twice")
-            return
-        if (self.last_label is not None and label < self.last_label
-                and label not in self.scene_obs):
-            self.diag.problem("out_of_order_label", f"observation {label} is older than the "
-                              f"latest scene {self.last_label}: dropped")
-            return
-        _bounded_put(self.wire_obs, label, obs)
-        self._check_observation(label)
-
-    def _check_observation(self, label: Label) -> bool | None:
-        """Whether the observation on the wire equals the one the scene implies (None: one of
-        them has not arrived). A mismatch means the policy nodes saw something else."""
-        known = self.obs_checked.get(label)
-        if known is not None:
-            return known
-        wire, ours = self.wire_obs.get(label), self.scene_obs.get(label)
-        if wire is None or ours is None:
-            return None
-        # Both are float32 of the same float64 computation (the scene is exact): equal bits.
-        same = bool(np.array_equal(wire, ours))
-        _bounded_put(self.obs_checked, label, same)
-        if not same:
-            self.diag.problem("observation_mismatch", f"observation {label} differs from the "
-                              "one its scene implies; served actions for it are not trusted")
-        return same
+        refused = self.observations.on_wire(label, obs, self.order.last_label)
+        if refused is not None:
+            self.diag.problem(refused.kind, refused.text)
 
     def _on_scene(self, msg: PerceivedScene) -> None:
         received = time.monotonic()
@@ -418,70 +400,41 @@ class PlannerNode(Node):
         except MessageError as exc:
             self.diag.problem("bad_scene", str(exc))
             return
-        label = scene.label
-        if self.last_label is not None and label <= self.last_label:
-            kind = "duplicate_label" if label == self.last_label else "out_of_order_label"
-            self.diag.problem(kind, f"scene {label} after {self.last_label}: dropped")
+        refused = self.order.check(scene.label, scene.stamp_ns)
+        if refused is not None:
+            self.diag.problem(refused.kind, refused.text)
             return
-        if scene.stamp_ns < self.last_stamp_ns:
-            self.diag.problem("out_of_order_stamp", f"scene {label}: stamp {scene.stamp_ns} ns "
-                              f"is older than the previous scene's {self.last_stamp_ns} ns")
-            return
-        if self.episode is not None and label.episode < self.episode:
-            self.diag.problem("out_of_order_label", f"scene {label} belongs to an episode "
-                              f"before the current one ({self.episode})")
-            return
-        if self.episode is None or label.episode > self.episode:
-            self._begin_episode(label.episode)
+        if self.order.begins_episode(scene.label):
+            self._begin_episode(scene.label.episode)
         self._decide(scene, received)
 
     # ------------------------------------------------------------------------- deciding
     def _decide(self, scene: Scene, received: float) -> None:
-        if self.pending is not None:
-            self._finish(None)
-        self.last_label, self.last_stamp_ns = scene.label, scene.stamp_ns
+        self._finish(self.arbiter.supersede())
+        self.order.take(scene.label, scene.stamp_ns)
         records = self.registry.usable(received)
-        used = [Planned(r, r.name, r.role, str(r.mirror_digest), r.instance) for r in records]
+        used = [Planned.of(r) for r in records]
         policies = [r.mirror for r in records]
         step = self.controller.act(scene.scene, policies=policies or [self.fallback])
-        _bounded_put(self.scene_obs, scene.label, self.perception.observation(scene.scene))
-        self._check_observation(scene.label)
+        self.observations.on_scene(scene.label, self.perception.observation(scene.scene))
         chosen = used[step.policy_index] if used else None
-        self.pending = Pending(scene, received, received + self.action_deadline_s, step, used,
-                               chosen, time.monotonic())
+        pending = Pending(scene, received, received + self.action_deadline_s, step, used,
+                          chosen, time.monotonic(), self.action_deadline_s)
         if chosen is None:
             self.diag.problem("no_usable_policy", f"decision {scene.label}: no usable policy; "
                               "safe fallback drives", ERROR)
-            self._finish(None)
-        elif scene.label in chosen.record.actions:
-            self._finish(chosen.record.actions[scene.label])
+        self._finish(self.arbiter.open(pending))
 
-    def _finish(self, served: ServedAction | None) -> None:
-        p = self.pending
-        assert p is not None
-        self.pending = None
+    def _finish(self, verdict: Verdict | None) -> None:
+        """Publish the command and the decision of a finished decision (None: none)."""
+        if verdict is None:
+            return
+        p, served, source, reason = verdict.pending, verdict.served, verdict.source, \
+            verdict.reason
         label = p.scene.label
         action = p.step.action
-        reason = None
-        if p.chosen is None:
-            source = "fallback"
-        elif served is None:
-            source, reason = "mirror", (
-                f"no action from {p.chosen.name} within {self.action_deadline_s * 1e3:g} ms")
-        elif (distrust := served_distrust(served.digest, served.instance, p.chosen.digest,
-                                          p.chosen.instance)) is not None:
-            source, reason = "mirror", f"{p.chosen.name} {distrust}"
-        elif self._check_observation(label) is False:
-            source, reason = "mirror", f"{p.chosen.name} acted on a wrong observation"
-        elif not np.array_equal(p.step.observation[0], self.scene_obs[label][0]):
-            source, reason = "mirror", ("the estimate differs from the raw reading (sensor "
-                                        "noise): the policy acts on the estimate")
-        elif served.action != action:
-            source, reason = "mirror", (f"{p.chosen.name} served action {served.action}, its "
-                                        f"mirror chose {action}")
+        if verdict.served_mismatch:
             self.diag.problem("served_action_mismatch", f"decision {label}: {reason}")
-        else:
-            source = "policy_node"
         accel = float(self.sim.accelerations_mps2[action])
         self.pub_command.publish(command_msg(label, p.scene.stamp_ns, accel))
         latency_ms = (time.monotonic() - p.received) * 1e3
@@ -506,26 +459,26 @@ class PlannerNode(Node):
             "compute_time_ms": round(d.compute_time_s * 1e3, 3),
             "act_ms": round((p.planned - p.received) * 1e3, 3),
             "latency_ms": round(latency_ms, 3),
-            "observation_consistent": self._check_observation(label),
+            "observation_consistent": verdict.consistent,
         }
         if p.chosen is None:
             payload["fallback_collision_rate"] = float(d.collision_rate[0])
         if reason is not None:
             payload["reason"] = reason
-        self.pub_decision.publish(json_msg(payload))
+        self.pub_decision.publish(decision_msg(payload, p.scene.stamp_ns, self.decision_dt_s))
 
     # ------------------------------------------------------------------------- the loop
     def wake_timeout_s(self) -> float:
         now = time.monotonic()
         wake = min(self.next_poll, self.next_summary)
-        if self.pending is not None:
-            wake = min(wake, self.pending.deadline)
+        deadline = self.arbiter.deadline()
+        if deadline is not None:
+            wake = min(wake, deadline)
         return min(wake, self.registry.next_expiry(now)) - now
 
     def on_wake(self) -> None:
         now = time.monotonic()
-        if self.pending is not None and now >= self.pending.deadline:
-            self._finish(None)
+        self._finish(self.arbiter.expire(now))
         if now >= self.next_poll:
             self.next_poll = now + self.graph_poll_period_s
             self._poll_graph()
@@ -544,4 +497,5 @@ class PlannerNode(Node):
                 "decisions": self.decisions, **{f"source.{k}": n for k, n in
                                                 sorted(self.sources.items())},
                 "episode": self.episode if self.episode is not None else "",
-                "planner_seed": self.seed})
+                "planner_seed": self.seed,
+                "ignored_policies": ",".join(sorted(self.registry.ignored))})

@@ -1,8 +1,9 @@
 """policy_node: serves one trained policy over ROS 2.
 
-For every /sim/observation it publishes ``[action_index, q_0..q_5]`` on /policy/<name>/action
-with the observation's label. It advertises itself on latched topics: /policy/<name>/description
-(JSON: name, role, checkpoint, metadata, weights digest, instance) and /policy/<name>/weights
+For every /sim/observation it publishes its Q-values and greedy action on /policy/<name>/action
+(contingency_msgs/PolicyAction) with the observation's label. It advertises itself on latched
+topics: /policy/<name>/description (contingency_msgs/PolicyDescription: name, role, checkpoint,
+metadata, weights digest, instance) and /policy/<name>/weights
 (the safetensors bytes), so that a planner can mirror it for rollouts. ``instance`` is drawn
 once per process and every action carries it beside the weights digest: a planner can then
 tell a restarted node (same name, maybe other weights) from the one it mirrored. The action
@@ -27,14 +28,15 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.serialization import serialize_message
-from std_msgs.msg import Float32MultiArray, String, UInt8MultiArray
+from std_msgs.msg import Float32MultiArray, UInt8MultiArray
 
+from contingency_msgs.msg import EpisodeEvent, PolicyAction, PolicyDescription
 from contingency_ros.checkpoint import ROLES, CheckpointError, PolicyCheckpoint, decode_checkpoint
 from contingency_ros.ros import paths, qos, topics
 from contingency_ros.ros.convert import (
     MessageError,
     action_msg,
-    json_msg,
+    description_msg,
     parse_episode_event,
     parse_observation,
     weights_msg,
@@ -94,7 +96,8 @@ class PolicyNode(Node):
         self._declare_parameters()
         self.scenario = scenario_parameter(self.scenario_path)
         self.obs_size = self.scenario.observation.size
-        self.n_actions = len(self.scenario.ego.accelerations_mps2)
+        self.accelerations_mps2 = [float(a) for a in self.scenario.ego.accelerations_mps2]
+        self.n_actions = len(self.accelerations_mps2)
         try:
             self.loaded = load(self.checkpoint_path, self.scenario, self.allow_other_scenario)
         except CheckpointError as exc:
@@ -111,15 +114,15 @@ class PolicyNode(Node):
         self.diag = Diagnostics(self)
         name = self.policy_name
         self.pub_action = self.create_publisher(
-            Float32MultiArray, topics.policy_topic(name, "action"),
+            PolicyAction, topics.policy_topic(name, "action"),
             qos.action_publisher(self.liveliness_lease_s))
         self.pub_description = self.create_publisher(
-            String, topics.policy_topic(name, "description"), qos.LATCHED)
+            PolicyDescription, topics.policy_topic(name, "description"), qos.LATCHED)
         self.pub_weights = self.create_publisher(
             UInt8MultiArray, topics.policy_topic(name, "weights"), qos.LATCHED)
         self.create_subscription(Float32MultiArray, topics.OBSERVATION,
                                  guarded(self, self._on_observation), qos.STATE)
-        self.create_subscription(String, topics.EPISODE, guarded(self, self._on_episode),
+        self.create_subscription(EpisodeEvent, topics.EPISODE, guarded(self, self._on_episode),
                                  qos.EPISODE)
         self.add_on_set_parameters_callback(self._validate_change)
         self.add_post_set_parameters_callback(self._apply_change)
@@ -189,18 +192,17 @@ class PolicyNode(Node):
 
     def _advertise(self) -> None:
         ck = self.loaded.checkpoint
-        self.pub_description.publish(json_msg({
-            "name": self.policy_name, "role": self.role, "checkpoint": str(self.loaded.path),
-            "weights_sha256": ck.digest, "weights_bytes": len(self.loaded.weights),
-            "metadata": ck.metadata, "node": self.get_fully_qualified_name(),
-            "instance": self.instance, "since_wall_s": time.time()}))
+        self.pub_description.publish(description_msg(
+            self.policy_name, self.role, str(self.loaded.path), ck.digest,
+            len(self.loaded.weights), ck.metadata, self.get_fully_qualified_name(),
+            self.instance, time.time()))
         self.pub_weights.publish(weights_msg(self.loaded.weights, ck.digest))
         self.get_logger().info(f"serving {self.policy_name} ({self.role}) from "
                                f"{self.loaded.path}, weights {ck.digest[:12]}..., instance "
                                f"{self.instance}")
 
     # ---------------------------------------------------------------------- observations
-    def _on_episode(self, msg: String) -> None:
+    def _on_episode(self, msg: EpisodeEvent) -> None:
         try:
             event = parse_episode_event(msg)
         except MessageError as exc:
@@ -222,8 +224,10 @@ class PolicyNode(Node):
             return
         self.last_label = label
         q = self.loaded.policy.q_values(obs)[0]
-        self.pub_action.publish(action_msg(label, int(np.argmax(q)), q,
-                                           self.loaded.checkpoint.digest, self.instance))
+        action = int(np.argmax(q))
+        self.pub_action.publish(action_msg(label, action, q, self.loaded.checkpoint.digest,
+                                           self.instance, self.accelerations_mps2[action],
+                                           self.get_clock().now().nanoseconds))
         self.served += 1
 
     # ------------------------------------------------------------------------- the loop

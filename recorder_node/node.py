@@ -3,7 +3,8 @@
 It subscribes raw (serialized bytes, never decoded) to every topic in the graph (or to the
 ``topics`` parameter's list) as topics appear, with the QoS their publishers offer (reliable
 unless one is best effort, transient_local if all are), and hands the bytes to
-``contingency_ros.bag.writer.BagWriter``. The ``/sim/episode`` events split the recording:
+``contingency_ros.bag.writer.BagWriter``. The ``/sim/episode`` events split the recording (the
+rules are ``contingency_ros.ros.episode_routing.EpisodeRouter``'s; this node does the writing):
 
 * ``start`` k opens ``<date>_e<k>_s<seed>.recording.mcap`` and writes into it the latest message
   of every latched topic seen so far (policy descriptions and weights, the planner's policy
@@ -36,6 +37,7 @@ from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message
 from rclpy.topic_endpoint_info import TopicEndpointInfo
 
 from contingency_ros.bag import naming
@@ -46,16 +48,25 @@ from contingency_ros.bag.qos import INFINITE_NS, QosProfile
 from contingency_ros.bag.replay import message_class
 from contingency_ros.bag.writer import COMPRESSIONS, BagWriter
 from contingency_ros.ros.diagnostics import OK, WARN, Diagnostics
-from contingency_ros.ros.runtime import ParameterError, declare, describe
+from contingency_ros.ros.episode_routing import PENDING_HOLD_S, EpisodeEntry, EpisodeRouter
+from contingency_ros.ros.message_info import source_timestamp_ns, subscribe_with_info
+from contingency_ros.ros.runtime import ParameterError, declare, describe, guarded
 
 EPISODE_TOPIC = "/sim/episode"
 DEFAULT_EXCLUDE = r"^/(rosout|parameter_events)$"
-PENDING_LIMIT = 10000       # messages held for one episode that has not started
-# How long a labelled message waits for its episode's start event: a start event in the latched
-# history of /sim/episode can take seconds to arrive after the live messages (discovery).
-PENDING_HOLD_S = 10.0
-# Start events this soon after subscribing to /sim/episode may come from its latched history.
-HISTORY_WINDOW_S = 5.0
+
+
+def episode_event_fields(type_name: str, data: bytes) -> tuple[str, int, int | None, str]:
+    """(event, episode, seed or None, outcome or "ended") of a serialized /sim/episode message:
+    a contingency_msgs/EpisodeEvent, or the JSON in a std_msgs/String that older stacks sent.
+    Raises ValueError (or KeyError, TypeError, RuntimeError...) when it is neither."""
+    if type_name == "std_msgs/msg/String":
+        event = json.loads(data[8:].rstrip(b"\x00").decode("utf-8"))
+        seed = event.get("seed")
+        return (str(event["event"]), int(event["episode"]),
+                seed if isinstance(seed, int) else None, str(event.get("outcome", "ended")))
+    msg = deserialize_message(data, message_class(type_name))
+    return str(msg.event), int(msg.episode), int(msg.seed), str(msg.outcome) or "ended"
 
 
 def _ns(d: Duration) -> int:
@@ -90,22 +101,20 @@ class TopicState:
     latched: bool
     received: int = 0
     last_data: bytes | None = None          # latest message of a latched topic
+    last_publish_ns: int | None = None      # ... and its publisher's source timestamp
     last_label: tuple[int, int] | None = None
     label_gaps: int = 0
     subscription: Any = None
 
 
 @dataclass
-class EpisodeFile:
-    episode: int | None
-    seed: int | None
+class EpisodeFile(EpisodeEntry):
+    """One episode's file: its routing state (``EpisodeEntry``: messages of volatile topics,
+    end time and outcome, whether it may be latched history) and its writer."""
+
     base: str
     writer: BagWriter
-    live: int = 0                 # messages of volatile (not latched) topics
-    ended_at: float | None = None     # monotonic time of the end event
-    outcome: str | None = None
     chunk_open_since: float | None = None
-    maybe_history: bool = False    # its start event may have come from the latched history
     dropped: int = 0
     label_gaps: int = 0
     topics: set[str] = field(default_factory=set)
@@ -120,18 +129,13 @@ class RecorderNode(Node):
         self.diag = Diagnostics(self)
         self.topics: dict[str, TopicState] = {}
         self.skipped: dict[str, str] = {}       # topic -> why it is not recorded
-        self.files: dict[int | None, EpisodeFile] = {}
-        self.current: EpisodeFile | None = None
+        # Which file each message goes to; messages waiting for their episode's start are
+        # (topic, bytes, receive time, publisher's source timestamp), in ns.
+        self.router: EpisodeRouter[EpisodeFile, tuple[TopicState, bytes, int, int]] = \
+            EpisodeRouter(self.split_episodes, max(self.close_grace_s, PENDING_HOLD_S))
         self.closed_files: list[Path] = []
-        self.outside_episode = 0
         self.dropped = 0
         self.messages_written = 0
-        self.history_episodes = 0
-        # Labelled messages of an episode whose start event has not arrived yet.
-        self.pending: dict[int, list[tuple[TopicState, bytes, int]]] = {}
-        self.pending_since: dict[int, float] = {}
-        self.pending_hold_s = max(self.close_grace_s, PENDING_HOLD_S)
-        self.episode_subscribed_at: float | None = None
         now = time.monotonic()
         self.next_discovery = now
         self.next_summary = now + self.diagnostics_period_s
@@ -234,10 +238,14 @@ class RecorderNode(Node):
                         label_reader(type_name, schema), latched)
         if topic == EPISODE_TOPIC and self.split_episodes:
             callback = self._episode_callback(st)
-            self.episode_subscribed_at = time.monotonic()
+            self.router.subscribed_to_events(time.monotonic())
         else:
             callback = self._message_callback(st)
-        st.subscription = self.create_subscription(msg_type, topic, callback, qos, raw=True)
+        # With the message info: a bag's publish_time is the publisher's source timestamp,
+        # as rosbag2 writes it (log_time is the receive time).
+        st.subscription = subscribe_with_info(
+            self, msg_type, topic, guarded(self, callback, f"{callback.__name__}({topic})"), qos,
+            raw=True)
         self.topics[topic] = st
         self.get_logger().info(f"recording {topic} [{type_name}] "
                                f"({'latched, ' if latched else ''}"
@@ -246,65 +254,40 @@ class RecorderNode(Node):
 
     # -------------------------------------------------------------------------- messages
     def _message_callback(self, st: TopicState) -> Any:
-        def on_message(data: bytes) -> None:
+        def on_message(data: bytes, info: dict[str, Any] | None = None) -> None:
             now = time.time_ns()
+            published = source_timestamp_ns(info, now)
             st.received += 1
             if st.latched:
-                st.last_data = data
-            f = None
+                st.last_data, st.last_publish_ns = data, published
+            episode = None
             if st.labeler is not None:
                 label = st.labeler(data)
                 if label is not None:
                     if label[1] is not None:
                         self._check_gap(st, (label[0], label[1]))
-                    f = self.files.get(label[0])
-                    if f is None and self._ahead(label[0]):
-                        # Another topic than the start event: it can arrive first.
-                        self.pending.setdefault(label[0], []).append((st, data, now))
-                        self.pending_since.setdefault(label[0], time.monotonic())
-                        return
-            if f is None:
-                f = self.current
-                if f is None:
-                    if not st.latched:
-                        self.outside_episode += 1
-                    return
-            self._write(f, st, data, now)
-            if not st.latched:
-                f.live += 1
+                    episode = label[0]
+            f = self.router.route(episode, st.latched, (st, data, now, published),
+                                  time.monotonic())
+            if f is not None:
+                self._write(f, st, data, now, published)
+                self.router.written(f, st.latched)
         return on_message
-
-    def _ahead(self, episode: int) -> bool:
-        """Whether a message of ``episode`` belongs to an episode not started yet."""
-        cur = self.current
-        return self.split_episodes and (cur is None or cur.episode is None
-                                        or episode > cur.episode)
 
     def _flush_pending(self, now: float, everything: bool = False) -> None:
         """Messages that waited for their episode's start longer than the grace go to the
         current file (or count as outside any episode)."""
-        for k in list(self.pending):
-            items = self.pending[k]
-            if not everything and (now - self.pending_since.get(k, now) < self.pending_hold_s
-                                   and len(items) < PENDING_LIMIT):
-                continue
-            del self.pending[k]
-            self.pending_since.pop(k, None)
-            f = self.files.get(k) or self.current
-            for st, data, t_ns in items:
-                if f is None:
-                    self.outside_episode += 1
-                else:
-                    self._write(f, st, data, t_ns)
-                    if not st.latched:
-                        f.live += 1
+        for f, (st, data, t_ns, published_ns) in self.router.due_pending(now, everything):
+            if f is not None:
+                self._write(f, st, data, t_ns, published_ns)
+                self.router.written(f, st.latched)
 
     def _check_gap(self, st: TopicState, label: tuple[int, int]) -> None:
         last = st.last_label
         if last is not None and label[0] == last[0] and label[1] > last[1] + 1:
             missing = label[1] - last[1] - 1
             st.label_gaps += missing
-            target = self.files.get(label[0]) or self.current
+            target = self.router.file_of_label(label[0])
             if target is not None:
                 target.label_gaps += missing
             self.diag.problem("label_gap", f"{st.name}: {missing} decision(s) missing between "
@@ -313,13 +296,14 @@ class RecorderNode(Node):
         if last is None or label > last:
             st.last_label = label
 
-    def _write(self, f: EpisodeFile, st: TopicState, data: bytes, now_ns: int) -> None:
+    def _write(self, f: EpisodeFile, st: TopicState, data: bytes, now_ns: int,
+               published_ns: int | None = None) -> None:
         w = f.writer
         try:
             if not w.has_topic(st.name):
                 w.add_topic(st.name, st.type, st.offered, st.type_hash)
                 f.topics.add(st.name)
-            w.write(st.name, data, now_ns)
+            w.write(st.name, data, now_ns, published_ns)
         except (BagError, OSError) as exc:
             f.dropped += 1
             self.dropped += 1
@@ -331,77 +315,68 @@ class RecorderNode(Node):
 
     # -------------------------------------------------------------------------- episodes
     def _episode_callback(self, st: TopicState) -> Any:
-        def on_event(data: bytes) -> None:
+        def on_event(data: bytes, info: dict[str, Any] | None = None) -> None:
             now = time.time_ns()
+            published = source_timestamp_ns(info, now)
             st.received += 1
             try:
-                event = json.loads(data[8:].rstrip(b"\x00").decode("utf-8"))
-                kind, k = event["event"], int(event["episode"])
-            except (ValueError, KeyError, TypeError, UnicodeDecodeError):
+                kind, k, seed, outcome = episode_event_fields(st.type, data)
+            except (ValueError, KeyError, TypeError, AttributeError, RuntimeError, BagError):
                 self.diag.problem("bad_episode_event", f"{EPISODE_TOPIC}: not an episode event "
                                   f"({data[8:80]!r}); written to the current file")
                 if self.current is not None:
-                    self._write(self.current, st, data, now)
+                    self._write(self.current, st, data, now, published)
                 return
-            seed = event.get("seed") if isinstance(event.get("seed"), int) else None
             if kind == "start":
-                self._on_start(k, seed, st, data, now)
+                self._on_start(k, seed, st, data, now, published)
             elif kind == "end":
-                self._on_end(k, str(event.get("outcome", "ended")), st, data, now)
+                self._on_end(k, outcome, st, data, now, published)
             elif self.current is not None:
-                self._write(self.current, st, data, now)
+                self._write(self.current, st, data, now, published)
         return on_event
 
     def _on_start(self, k: int, seed: int | None, st: TopicState, data: bytes,
-                  now_ns: int) -> None:
-        if k in self.files:
-            self._write(self.files[k], st, data, now_ns)     # a repeated start
+                  now_ns: int, published_ns: int | None = None) -> None:
+        repeated = self.router.repeated_start(k)
+        if repeated is not None:
+            self._write(repeated, st, data, now_ns, published_ns)
             return
-        if self.current is not None and self.current.ended_at is None:
-            self._close(self.current, "incomplete")
-        f = self._open(k, seed, now_ns / 1e9)
-        f.maybe_history = (self.episode_subscribed_at is not None and
-                           time.monotonic() - self.episode_subscribed_at < HISTORY_WINDOW_S)
+        unfinished = self.router.to_close_before(k)
+        if unfinished is not None:
+            self._close(unfinished, "incomplete")
+        f, waiting = self._open(k, seed, now_ns / 1e9)
         if self.repeat_latched:
             for other in self.topics.values():
                 if (other.latched and other.last_data is not None and other is not st
                         and (other.labeler is None or other.labeler(other.last_data) is None)):
-                    self._write(f, other, other.last_data, now_ns)
-        self._write(f, st, data, now_ns)
-        self.pending_since.pop(k, None)
-        for other, raw, t_ns in self.pending.pop(k, []):
-            self._write(f, other, raw, t_ns)
-            if not other.latched:
-                f.live += 1
+                    self._write(f, other, other.last_data, now_ns, other.last_publish_ns)
+        self._write(f, st, data, now_ns, published_ns)
+        for other, raw, t_ns, other_published_ns in waiting:
+            self._write(f, other, raw, t_ns, other_published_ns)
+            self.router.written(f, other.latched)
 
-    def _on_end(self, k: int, outcome: str, st: TopicState, data: bytes, now_ns: int) -> None:
-        f = self.files.get(k)
+    def _on_end(self, k: int, outcome: str, st: TopicState, data: bytes, now_ns: int,
+                published_ns: int | None = None) -> None:
+        f = self.router.end(k, outcome, time.monotonic())
         if f is None:
-            self.outside_episode += 1
             return
-        self._write(f, st, data, now_ns)
-        f.ended_at = time.monotonic()
-        f.outcome = outcome if re.fullmatch(r"[a-z]+", outcome) else "ended"
-        if f.live == 0 and f.maybe_history and any(not t.latched for t in self.topics.values()):
-            # Nothing but events between a start and an end that arrived just after the
-            # recorder subscribed, while other topics are recorded: /sim/episode's latched
-            # history, not a live episode.
+        self._write(f, st, data, now_ns, published_ns)
+        if self.router.from_history(f, any(not t.latched for t in self.topics.values())):
             self._discard(f)
 
-    def _open(self, episode: int | None, seed: int | None, wall_s: float) -> EpisodeFile:
+    def _open(self, episode: int | None, seed: int | None, wall_s: float
+              ) -> tuple[EpisodeFile, list[tuple[TopicState, bytes, int, int]]]:
+        """Open the file of ``episode`` (None: the run's); it and the messages that waited for
+        it."""
         base = naming.base_name(self.file_prefix, wall_s, episode, seed)
         path = naming.recording_path(self.output_dir, base)
         writer = BagWriter(path, definitions=self.definitions, chunk_size=self.chunk_size_bytes,
                            compression=self.compression)
         f = EpisodeFile(episode, seed, base, writer)
-        self.files[episode] = f
-        self.current = f
-        return f
+        return f, self.router.opened(f, time.monotonic(), from_event=episode is not None)
 
     def _close(self, f: EpisodeFile, state: str | None) -> Path:
-        self.files.pop(f.episode, None)
-        if self.current is f:
-            self.current = None
+        self.router.forget(f)
         final = naming.final_path(self.output_dir, f.base, state)
         custom = {"recorder": self.get_fully_qualified_name(), "dropped": str(f.dropped),
                   "label_gaps": str(f.label_gaps)}
@@ -421,19 +396,14 @@ class RecorderNode(Node):
         return path
 
     def _discard(self, f: EpisodeFile) -> None:
-        self.files.pop(f.episode, None)
-        if self.current is f:
-            self.current = None
+        self.router.forget(f, history=True)
         f.writer.abandon()
         f.writer.path.unlink(missing_ok=True)
-        self.history_episodes += 1
 
     # -------------------------------------------------------------------------- the loop
     def wake_timeout_s(self) -> float:
         now = time.monotonic()
-        wake = min(self.next_discovery, self.next_summary)
-        for since in self.pending_since.values():
-            wake = min(wake, since + self.pending_hold_s)
+        wake = min(self.next_discovery, self.next_summary, self.router.next_pending_due())
         for f in self.files.values():
             if f.chunk_open_since is not None:
                 wake = min(wake, f.chunk_open_since + self.flush_period_s)
@@ -453,7 +423,7 @@ class RecorderNode(Node):
                 except (BagError, OSError) as exc:
                     self.diag.problem("flush_failed", f"{f.writer.path.name}: {exc}")
                 f.chunk_open_since = None
-        if self.pending:
+        if self.router.pending:
             self._flush_pending(now)
         if now >= self.next_discovery:
             self.next_discovery = now + self.discovery_period_s
@@ -471,8 +441,9 @@ class RecorderNode(Node):
                 t.received for t in self.topics.values()),
             "messages_written": self.messages_written, "dropped": self.dropped,
             "label_gaps": sum(t.label_gaps for t in self.topics.values()),
-            "outside_episode": self.outside_episode, "files_closed": len(self.closed_files),
-            "history_episodes_skipped": self.history_episodes,
+            "outside_episode": self.router.outside_episode,
+            "files_closed": len(self.closed_files),
+            "history_episodes_skipped": self.router.history_episodes,
         }
 
     def _summary(self) -> None:
@@ -481,6 +452,24 @@ class RecorderNode(Node):
         text = (f"recording {values['file']}" if self.current else
                 "waiting for an episode" if self.split_episodes else "idle")
         self.diag.summary(level, text, values)
+
+    @property
+    def files(self) -> dict[int | None, EpisodeFile]:
+        """The open files, by episode."""
+        return self.router.files
+
+    @property
+    def current(self) -> EpisodeFile | None:
+        """The file of the latest episode started (or the run's)."""
+        return self.router.current
+
+    @property
+    def episode_subscribed_at(self) -> float | None:
+        return self.router.events_subscribed_at
+
+    @episode_subscribed_at.setter
+    def episode_subscribed_at(self, now: float) -> None:
+        self.router.subscribed_to_events(now)
 
     def destroy_node(self) -> None:
         """Close every open file (SIGINT/SIGTERM path): an episode that ended gets its outcome,

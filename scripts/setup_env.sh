@@ -7,13 +7,15 @@ PY=${PYTHON:-python3}
 if [ ! -x .venv/bin/python ]; then
   "$PY" -m venv .venv
 fi
-stamp=.venv/.installed-$(cat setup.py | sha256sum | cut -c1-16)
+stamp=.venv/.installed-$(cat setup.py scripts/setup_env.sh | sha256sum | cut -c1-16)
 if [ ! -f "$stamp" ]; then
   echo "setting up .venv (first run: about 2 minutes)..." >&2
   .venv/bin/python -m pip install -q --upgrade pip 2>&1 | grep -v 'is ignored' >&2 || true
-  # torch is pinned to the CPU build on local disk; an unpinned torch pulls a CUDA build.
-  .venv/bin/python -m pip install -q -e '.[ros,test,bench]' 2>&1 | grep -v 'is ignored' >&2 || true
-  .venv/bin/python -c "import contingency_ros, torch, numba, rclpy" || {
+  # Every extra: the ROS wheels, training (torch, pinned in setup.py to the CPU build on
+  # local disk; an unpinned torch pulls a CUDA build) and plotting, the tests, the benchmarks.
+  # (The filtered lines are pip's notes about index folders of this machine's pip config.)
+  .venv/bin/python -m pip install -q -e '.[ros,train,plot,test,bench]' 2>&1 | grep -v 'is ignored' >&2 || true
+  .venv/bin/python -c "import contingency_ros, torch, gymnasium, matplotlib, numba, rclpy" || {
     echo "setup failed: see pip output above" >&2; exit 1; }
   rm -f .venv/.installed-*
   touch "$stamp"

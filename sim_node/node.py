@@ -14,7 +14,8 @@ Modes: ``lockstep`` advances as soon as the command for the current decision arr
 within ``command_timeout_s`` (wall) it applies the safe fallback (``SafeFallbackPolicy``) and
 counts a fallback decision. ``realtime`` steps at ``realtime_rate_hz``: the command for the
 current decision if it arrived, else the previous command holds (a late command); with no
-command in the episode yet, or none for ``command_timeout_s``, the fallback.
+command in the episode yet, or none for ``command_timeout_s``, the fallback. These rules are
+``contingency_ros.ros.sim_timing``'s (``CommandGate``, ``RealtimeTicker``); this node is wiring.
 
 Start: with ``autostart`` the episodes start once the planner is connected and lists at least
 ``min_usable_policies`` usable policies on its latched /planner/policies (their nodes subscribed
@@ -35,11 +36,11 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.serialization import serialize_message
 from rosgraph_msgs.msg import Clock
-from std_msgs.msg import Float32MultiArray, String
+from std_msgs.msg import Float32MultiArray
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
-from contingency_msgs.msg import GroundTruth, PerceivedScene
+from contingency_msgs.msg import EpisodeEvent, GroundTruth, PerceivedScene, PlannerPolicies
 from contingency_ros.episodes import (
     EVALUATION_P_AGGRESSIVE,
     episode_initial_state,
@@ -52,12 +53,13 @@ from contingency_ros.ros.convert import (
     MessageError,
     SceneCodec,
     clock_msg,
+    episode_end_msg,
+    episode_start_msg,
     ground_truth_msg,
-    json_msg,
     observation_msg,
     odom_msg,
     parse_command,
-    parse_json,
+    parse_planner_policies,
     time_msg,
     time_ns,
 )
@@ -75,13 +77,13 @@ from contingency_ros.ros.runtime import (
     guarded,
     scenario_parameter,
 )
+from contingency_ros.ros.sim_timing import CommandGate, RealtimeTicker
 from contingency_ros.ros.topics import Label
 from contingency_ros.scripted import SafeFallbackPolicy
 from contingency_ros.simulator import SimState, Simulator
 
 MODES = ("lockstep", "realtime")
 SIM_TIME_START_NS = 1_000_000_000   # sim time starts at 1 s: a zero stamp reads as "unset"
-TICK_SLEEP_S = 0.002                # realtime: how early the loop wakes before a tick
 GATE_POLL_S = 0.05                  # before the start: how often the graph is looked at
 
 
@@ -107,10 +109,10 @@ class SimNode(Node):
         self.pub_obs = self.create_publisher(Float32MultiArray, topics.OBSERVATION, qos.STATE)
         self.pub_odom = self.create_publisher(Odometry, topics.EGO_ODOM, qos.STATE)
         self.pub_markers = self.create_publisher(MarkerArray, topics.MARKERS, qos.MARKERS)
-        self.pub_episode = self.create_publisher(String, topics.EPISODE, qos.EPISODE)
+        self.pub_episode = self.create_publisher(EpisodeEvent, topics.EPISODE, qos.EPISODE)
         self.sub_command = self.create_subscription(
             AccelStamped, topics.COMMAND, guarded(self, self._on_command), qos.STATE)
-        self.create_subscription(String, topics.PLANNER_POLICIES,
+        self.create_subscription(PlannerPolicies, topics.PLANNER_POLICIES,
                                  guarded(self, self._on_planner_policies), qos.LATCHED)
         self.create_service(Trigger, topics.SIM_START, guarded(self, self._on_start_request))
         # Ranges and read-only flags are enforced by rclpy; accepted changes apply here.
@@ -133,18 +135,10 @@ class SimNode(Node):
         self.done = False
         self.episode = -1
         self.state: SimState | None = None
-        self.label: Label | None = None          # the decision awaiting its command
         self.applied_accel = 0.0
-        self.command: int | None = None          # action index for self.label, once arrived
-        self.last_command: int | None = None     # realtime: what holds when one is late
-        self.last_command_wall = -1e18
-        self.last_command_stamp_ns = -1
-        self.deadline = 0.0                      # lockstep: wall deadline of the command
-        self.next_tick = 0.0                     # realtime: wall time of the next step
-        self.late_commands = 0
+        self.commands = CommandGate(lockstep=self.mode == "lockstep")
+        self.ticker = RealtimeTicker(self.period_s)
         self.fallback_decisions = 0
-        self.skipped_ticks = 0
-        self.tick_lateness_s: list[float] = []
         self.decisions_total = 0
         self.episodes_done = 0
         self.next_marker = 0.0
@@ -169,7 +163,7 @@ class SimNode(Node):
                     ground_truth_msg(state, self.seed, 0, scene.target_id, 0),
                     observation_msg(self.perception.observation(scene)[0], label), clock_msg(0),
                     odom_msg(self.sim.path, 0.0, 0.0, 0), self.markers.message(state, 0),
-                    json_msg({}), AccelStamped()):
+                    episode_start_msg(0, 0, self.mode, 0), AccelStamped()):
             serialize_message(msg)
         self.sim.step(state, np.array([0]))
 
@@ -252,9 +246,9 @@ class SimNode(Node):
                             f"start requested; waiting for {self.gate.waiting_for}")
         return response
 
-    def _on_planner_policies(self, msg: String) -> None:
+    def _on_planner_policies(self, msg: PlannerPolicies) -> None:
         try:
-            self.planner_usable = usable_policies(parse_json(msg, "planner policies"))
+            self.planner_usable = usable_policies(parse_planner_policies(msg))
         except (MessageError, PlannerPoliciesError) as exc:
             self.diag.problem("bad_planner_policies", str(exc))
 
@@ -292,33 +286,38 @@ class SimNode(Node):
 
     def _start(self) -> None:
         self.started = True
-        self.next_tick = time.monotonic() + self.period_s
+        self.ticker.start(time.monotonic())
         self._begin_episode(0)
+
+    @property
+    def label(self) -> Label | None:
+        """The decision awaiting its command."""
+        return self.commands.label
+
+    @property
+    def late_commands(self) -> int:
+        return self.commands.late_commands
 
     def _begin_episode(self, k: int) -> None:
         self.episode = k
         self.state = episode_initial_state(self.sim, self.seed, k, self.p_aggressive)
         self.perception_rng = perception_rng(self.seed, k)
         self.applied_accel = 0.0
-        self.command = None
-        self.last_command = None
-        self.late_commands = 0
+        self.commands.begin_episode()
         self.fallback_decisions = 0
-        self.pub_episode.publish(json_msg({
-            "event": "start", "episode": k, "seed": self.seed, "mode": self.mode,
-            "sim_time_s": self.sim_ns / 1e9}))
+        self.pub_episode.publish(episode_start_msg(k, self.seed, self.mode, self.sim_ns))
         self._publish_decision()
 
     def _publish_decision(self) -> None:
         assert self.state is not None
         scene = self.perception.sense(self.state, self.perception_rng, self.episode,
                                       self.applied_accel)
-        self.label = Label(self.episode, int(self.state.decision_index[0]))
-        self.command = None
+        label = Label(self.episode, int(self.state.decision_index[0]))
+        self.commands.await_command(label)
         # Scene and observation first: they start the planner and the policies (the critical
         # path of lockstep); /clock follows at once, stamped with the same time.
         self.pub_scene.publish(self.codec.message(scene, self.sim_ns))
-        self.pub_obs.publish(observation_msg(self.perception.observation(scene)[0], self.label))
+        self.pub_obs.publish(observation_msg(self.perception.observation(scene)[0], label))
         if self.pub_truth is not None:
             self.pub_truth.publish(ground_truth_msg(self.state, self.seed, self.episode,
                                                     scene.target_id, self.sim_ns))
@@ -329,7 +328,7 @@ class SimNode(Node):
         if self.marker_period_s > 0.0 and now >= self.next_marker:
             self.next_marker = now + self.marker_period_s
             self.pub_markers.publish(self.markers.message(self.state, self.sim_ns))
-        self.deadline = now + self.command_timeout_s
+        self.commands.set_deadline(now, self.command_timeout_s)
 
     def _step(self, action: int) -> None:
         assert self.state is not None
@@ -341,16 +340,15 @@ class SimNode(Node):
             outcome = ("collision" if out.collided[0] else
                        "success" if out.success[0] else "timeout")
             self._publish_clock()
-            self.pub_episode.publish(json_msg({
-                "event": "end", "episode": self.episode, "seed": self.seed, "outcome": outcome,
-                "steps": int(self.state.decision_index[0]),
-                "score": float(self.state.score[0]), "late_commands": self.late_commands,
-                "fallback_decisions": self.fallback_decisions, "sim_time_s": self.sim_ns / 1e9}))
+            self.pub_episode.publish(episode_end_msg(
+                self.episode, self.seed, self.mode, self.sim_ns, outcome,
+                int(self.state.decision_index[0]), float(self.state.score[0]),
+                self.late_commands, self.fallback_decisions))
             self.get_logger().info(
                 f"episode {self.episode}: {outcome} after {int(self.state.decision_index[0])} "
                 f"decisions, score {float(self.state.score[0]):.2f}")
             self.episodes_done += 1
-            self.label = None
+            self.commands.end_episode()
             if self.episodes and self.episodes_done >= self.episodes:
                 self.done = True
                 self.state = None
@@ -383,29 +381,10 @@ class SimNode(Node):
         except MessageError as exc:
             self.diag.problem("bad_command", str(exc))
             return
-        stamp = time_ns(msg.header.stamp)
-        if stamp < self.last_command_stamp_ns:
-            self.diag.problem("bad_command", f"command {label}: stamp {stamp} ns is older than "
-                              f"the previous command's {self.last_command_stamp_ns} ns")
-            return
-        if self.label is None or label != self.label:
-            if self.label is not None and label < self.label:
-                # Realtime counts a late command at its tick (the previous one held).
-                if self.mode == "lockstep":
-                    self.late_commands += 1
-                self.diag.problem("late_command", f"command {label} arrived after decision "
-                                  f"{label} was taken; now at {self.label}")
-            else:
-                self.diag.problem("unexpected_command", f"command {label} does not match the "
-                                  f"decision awaiting one ({self.label})")
-            return
-        if self.command is not None:
-            self.diag.problem("duplicate_command", f"second command for {label} ignored")
-            return
-        self.last_command_stamp_ns = stamp
-        self.command = action
-        self.last_command = action
-        self.last_command_wall = time.monotonic()
+        refused = self.commands.on_command(label, action, time_ns(msg.header.stamp),
+                                           time.monotonic())
+        if refused is not None:
+            self.diag.problem(refused.kind, refused.text)
 
     # ------------------------------------------------------------------------- the loop
     def wake_timeout_s(self) -> float:
@@ -413,11 +392,11 @@ class SimNode(Node):
         wake = min(self.next_summary, now + 0.1)
         if self.state is not None:
             if self.mode == "lockstep":
-                if self.command is not None:
+                if self.commands.command is not None:
                     return 0.0
-                wake = min(wake, self.deadline)
+                wake = min(wake, self.commands.deadline)
             else:
-                wake = min(wake, self.next_tick - TICK_SLEEP_S)
+                wake = min(wake, self.ticker.wake_at())
         return wake - now
 
     def on_wake(self) -> None:
@@ -437,33 +416,25 @@ class SimNode(Node):
             self.context.try_shutdown()
 
     def _lockstep(self, now: float) -> None:
-        if self.command is not None:
-            self._step(self.command)
-        elif now >= self.deadline:
+        if self.commands.command is not None:
+            self._step(self.commands.command)
+        elif self.commands.lockstep_timed_out(now):
             self.fallback_decisions += 1
             self.diag.problem("command_timeout", f"no command for {self.label} within "
                               f"{self.command_timeout_s:g} s: fallback applied")
             self._step(self._fallback_action())
 
     def _realtime(self, now: float) -> None:
-        if now < self.next_tick - TICK_SLEEP_S:
+        if not self.ticker.due(now):
             return
-        if now < self.next_tick:
+        if self.ticker.sleep_s(now) > 0.0:
             # The last stretch in a plain sleep: more precise than the executor's timed wait.
-            time.sleep(self.next_tick - now)
+            time.sleep(self.ticker.sleep_s(now))
             now = time.monotonic()
-        self.tick_lateness_s.append(now - self.next_tick)
-        self.next_tick += self.period_s
-        if now >= self.next_tick:     # ticks were missed: skip them rather than catch up
-            missed = int((now - self.next_tick) / self.period_s) + 1
-            self.skipped_ticks += missed
-            self.next_tick += missed * self.period_s
-        if self.command is not None:
-            action = self.command
-        elif (self.last_command is not None
-              and now - self.last_command_wall <= self.command_timeout_s):
-            self.late_commands += 1
-            action = self.last_command
+        self.ticker.tick(now)
+        held = self.commands.realtime_action(now, self.command_timeout_s)
+        if held is not None:
+            action = held
         else:
             self.fallback_decisions += 1
             self.diag.problem("command_timeout", f"no command for {self.label} and none in the "
@@ -472,8 +443,7 @@ class SimNode(Node):
         self._step(action)
 
     def _summary(self) -> None:
-        lateness = np.array(self.tick_lateness_s) * 1e3     # ticks since the last summary
-        self.tick_lateness_s = []
+        lateness = np.array(self.ticker.take_lateness()) * 1e3   # ticks since the last summary
         values: dict[str, object] = {
             "mode": self.mode, "episode": self.episode, "episodes_done": self.episodes_done,
             "decision": str(self.label) if self.label else "", "decisions": self.decisions_total,
@@ -486,7 +456,7 @@ class SimNode(Node):
             values["ticks"] = int(lateness.size)
             # The samples themselves, so that a tool can take percentiles over a longer run.
             values["tick_lateness_ms"] = ",".join(f"{x:.3f}" for x in lateness[:200])
-            values["skipped_ticks"] = self.skipped_ticks
+            values["skipped_ticks"] = self.ticker.skipped_ticks
         level = WARN if self.fallback_decisions else OK
         waiting = f": waiting for {self.gate.waiting_for}" if self.gate.waiting_for else ""
         text = (f"waiting to start{waiting}" if not self.started else "done" if self.done

@@ -43,3 +43,38 @@ def load_module(path: Path, name: str) -> ModuleType:
 def load_script(name: str) -> ModuleType:
     """``scripts/<name>.py`` imported as a module."""
     return load_module(Path(__file__).resolve().parent.parent / "scripts" / f"{name}.py", name)
+
+
+NODE_EXECUTABLES = ("sim_node", "policy_node", "planner_node", "recorder_node", "stack_summary")
+
+
+def runtime_topic_table(path: Path | None = None) -> dict[str, dict[str, object]]:
+    """docs/runtime.md's topic table by topic (``/policy/<name>/action`` as written; a service
+    as ``/sim/start``): ``type`` (``pkg/msg/Type``, ``pkg/srv/Type`` for a service),
+    ``service``, ``publishers`` and ``subscribers`` (the executables each column names;
+    ``all``: every one)."""
+    import re
+
+    text = (path or Path(__file__).resolve().parent.parent / "docs" / "runtime.md").read_text()
+    lines = text.splitlines()
+    start = lines.index("| topic | type | QoS | meaning | publisher | subscribers |")
+    table: dict[str, dict[str, object]] = {}
+    for line in lines[start + 2:]:
+        if not line.startswith("| `"):
+            break
+        cells = [c.strip() for c in line.strip("|").split(" | ")]
+        topic_cell, type_cell, publisher, subscribers = cells[0], cells[1], cells[-2], cells[-1]
+        topic = re.match(r"`([^`]+)`", topic_cell)
+        assert topic is not None, line
+        service = "(service)" in topic_cell
+        package, _, name = type_cell.split()[0].partition("/")
+
+        def nodes(cell: str) -> tuple[str, ...]:
+            if cell == "all":
+                return NODE_EXECUTABLES
+            return tuple(re.findall(r"\b(" + "|".join(NODE_EXECUTABLES) + r")\b", cell))
+
+        table[topic.group(1)] = {
+            "type": f"{package}/{'srv' if service else 'msg'}/{name}", "service": service,
+            "publishers": nodes(publisher), "subscribers": nodes(subscribers)}
+    return table

@@ -20,7 +20,16 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
-from contingency_msgs.msg import GroundTruth, PerceivedScene, PerceivedTarget, TargetTruth
+from contingency_msgs.msg import (
+    EpisodeEvent,
+    GroundTruth,
+    PerceivedScene,
+    PerceivedTarget,
+    PlannerDecision,
+    PolicyEstimate,
+    TargetBelief,
+    TargetTruth,
+)
 from contingency_ros.bag.episode import load_episodes
 from contingency_ros.bag.reader import Scanner, inspect, iter_messages
 from contingency_ros.bag.recover import recover
@@ -57,8 +66,9 @@ def episode_messages(k: int = 0, seed: int = 5, steps: int = 6, outcome: str = "
     joined late can leave it."""
     out = [("/sim/ground_truth", "contingency_msgs/msg/GroundTruth",
             serialize_message(ground_truth(k - 1, 11, [0, 0, 0, 0], seed)))] if k else []
-    out.append(("/sim/episode", "std_msgs/msg/String", serialize_message(String(data=json.dumps(
-        {"event": "start", "episode": k, "seed": seed, "sim_time_s": 1.0})))))
+    start = EpisodeEvent(event="start", episode=k, seed=seed, mode="lockstep", sim_time_s=1.0)
+    start.header.stamp, start.header.frame_id = _time(1.0), "map"
+    out.append(("/sim/episode", "contingency_msgs/msg/EpisodeEvent", serialize_message(start)))
     for d in range(steps):
         t = 1.0 + 0.5 * d
         out.append(("/clock", "rosgraph_msgs/msg/Clock", serialize_message(
@@ -73,22 +83,25 @@ def episode_messages(k: int = 0, seed: int = 5, steps: int = 6, outcome: str = "
         out.append(("/sim/ground_truth", "contingency_msgs/msg/GroundTruth",
                     serialize_message(ground_truth(k, d, MU, seed, ids))))
         belief = [0.5, 0.5 - 0.1 * d, 0.5][:len(ids)]
-        out.append(("/planner/decision", "std_msgs/msg/String", serialize_message(String(
-            data=json.dumps({"label": f"e{k}/d{d}", "episode": k, "decision": d,
-                             "planner_seed": 0, "stamp_s": t,
-                             "chosen": "pi_star" if d < 4 else "pi1",
-                             "source": "policy_node", "accel_mps2": 1.0,
-                             "belief": belief, "target_ids": ids, "compute_time_ms": 2.0,
-                             "policies": [{"name": "pi_star", "collision_rate": 0.1 * d},
-                                          {"name": "pi1", "collision_rate": 0.05}]})))))
+        dec = PlannerDecision(
+            episode=k, decision=d, chosen="pi_star" if d < 4 else "pi1", source="policy_node",
+            accel_mps2=1.0, compute_time_ms=2.0,
+            targets=[TargetBelief(id=i, p_aggressive=p) for i, p in zip(ids, belief,
+                                                                          strict=True)],
+            policies=[PolicyEstimate(name="pi_star", collision_rate=0.1 * d),
+                      PolicyEstimate(name="pi1", collision_rate=0.05)])
+        dec.header.stamp, dec.header.frame_id = _time(t), f"e{k}/d{d}"
+        out.append(("/planner/decision", "contingency_msgs/msg/PlannerDecision",
+                    serialize_message(dec)))
         cmd = AccelStamped()
         cmd.header.stamp, cmd.header.frame_id = _time(t), f"e{k}/d{d}"
         cmd.accel.linear.x = 1.0
         out.append(("/planner/command", "geometry_msgs/msg/AccelStamped",
                     serialize_message(cmd)))
-    out.append(("/sim/episode", "std_msgs/msg/String", serialize_message(String(data=json.dumps(
-        {"event": "end", "episode": k, "seed": seed, "outcome": outcome, "steps": steps,
-         "score": -5.5, "sim_time_s": 1.0 + 0.5 * steps})))))
+    end = EpisodeEvent(event="end", episode=k, seed=seed, mode="lockstep", outcome=outcome,
+                       steps=steps, score=-5.5, sim_time_s=1.0 + 0.5 * steps)
+    end.header.stamp, end.header.frame_id = _time(1.0 + 0.5 * steps), "map"
+    out.append(("/sim/episode", "contingency_msgs/msg/EpisodeEvent", serialize_message(end)))
     return out
 
 
@@ -107,7 +120,8 @@ def ground_truth(k: int, d: int, mu: list[int], seed: int,
 def old_episode_messages(k: int = 0, seed: int = 5, steps: int = 4,
                          ) -> list[tuple[str, str, bytes]]:
     """An episode as bags before contingency_msgs hold it: JointState scenes labelled in
-    frame_id, mu in the start event, a belief without target ids."""
+    frame_id, events and decisions as JSON in std_msgs/String, mu in the start event, a
+    belief without target ids."""
     out = [("/sim/episode", "std_msgs/msg/String", serialize_message(String(data=json.dumps(
         {"event": "start", "episode": k, "seed": seed, "mu": [0, 1], "sim_time_s": 1.0}))))]
     for d in range(steps):
@@ -221,9 +235,9 @@ def test_scenes_and_belief_by_target_id(tmp_path: Path) -> None:
     tracked; the belief follows the decision's ``target_ids``, not its list position."""
     msgs = episode_messages()
     i = next(j for j, (t, _, _) in enumerate(msgs) if t == "/planner/decision")
-    d0 = json.loads(deserialize_message(msgs[i][2], String).data)
-    d0["target_ids"], d0["belief"] = [2, 0], [0.9, 0.1]
-    msgs[i] = (msgs[i][0], msgs[i][1], serialize_message(String(data=json.dumps(d0))))
+    d0 = deserialize_message(msgs[i][2], PlannerDecision)
+    d0.targets = [TargetBelief(id=2, p_aggressive=0.9), TargetBelief(id=0, p_aggressive=0.1)]
+    msgs[i] = (msgs[i][0], msgs[i][1], serialize_message(d0))
     write_bag(tmp_path / "ids.mcap", msgs)
     [tr] = load_episodes([tmp_path / "ids.mcap"])
     assert tr.target_ids == (0, 1, 2)
@@ -319,7 +333,9 @@ def test_truncated_everywhere(chunked: tuple[Path, list[tuple[str, str, bytes]],
         assert info.message_count == kept, (cut, info.problem)
         assert [m.data for m in iter_messages(p, allow_truncated=True)] == [
             d for _, _, d in msgs[:kept]]
-    proc = run_cli("info", tmp_path / f"cut{9 + 97 * 20}.mcap")
+    # A cut after the first whole chunk: some messages can be recovered.
+    cut = next(c for c in range(9, len(data) - 1, 97) if c > ends[0])
+    proc = run_cli("info", tmp_path / f"cut{cut}.mcap")
     assert_one_line_error(proc, "did not finish", "recover")
 
 

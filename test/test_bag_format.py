@@ -315,9 +315,25 @@ def test_labels_read_off_cdr_bytes() -> None:
     ev = String(data='{"event":"end","episode":4,"seed":1}')
     assert labels.json_label(serialize_message(ev)) == (4, None)
     assert labels.json_label(serialize_message(String(data="hello"))) is None
+    from contingency_msgs.msg import EpisodeEvent, PlannerDecision, PolicyAction
+
+    for typed in (PlannerDecision(episode=7, decision=9, chosen="pi_star"),
+                  PolicyAction(episode=7, decision=9, q_values=[1.0] * 6)):
+        typed.header.frame_id = "e7/d9"
+        assert labels.header_episode_label(serialize_message(typed)) == (7, 9)
+    end = EpisodeEvent(episode=4, event="end", seed=1)
+    end.header.frame_id = "map"
+    assert labels.header_episode_only_label(serialize_message(end)) == (4, None)
     for type_name, reader in (("contingency_msgs/msg/PerceivedScene",
                                labels.header_episode_label),
                               ("contingency_msgs/msg/GroundTruth", labels.header_episode_label),
+                              ("contingency_msgs/msg/PlannerDecision",
+                               labels.header_episode_label),
+                              ("contingency_msgs/msg/PolicyAction", labels.header_episode_label),
+                              ("contingency_msgs/msg/EpisodeEvent",
+                               labels.header_episode_only_label),
+                              ("contingency_msgs/msg/PlannerPolicies", None),
+                              ("contingency_msgs/msg/PolicyDescription", None),
                               ("sensor_msgs/msg/JointState", labels.header_label),
                               ("geometry_msgs/msg/AccelStamped", labels.header_label),
                               ("std_msgs/msg/Float32MultiArray", labels.multiarray_label),

@@ -42,21 +42,22 @@ PUBLISHER = textwrap.dedent(r"""
     from rclpy.serialization import serialize_message
     from rosgraph_msgs.msg import Clock
     from std_msgs.msg import Float32MultiArray, MultiArrayDimension, String
-    from contingency_msgs.msg import GroundTruth, PerceivedScene, PerceivedTarget, TargetTruth
+    from contingency_msgs.msg import (EpisodeEvent, GroundTruth, PerceivedScene, PerceivedTarget,
+                                      PlannerDecision, PolicyEstimate, TargetBelief, TargetTruth)
 
     mode, log_path = sys.argv[1], sys.argv[2]
     rclpy.init()
     node = rclpy.create_node("bag_test_publisher")
     latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
     pubs = {
-        "/sim/episode": node.create_publisher(String, "/sim/episode", QoSProfile(
+        "/sim/episode": node.create_publisher(EpisodeEvent, "/sim/episode", QoSProfile(
             depth=50, durability=DurabilityPolicy.TRANSIENT_LOCAL)),
         "/clock": node.create_publisher(Clock, "/clock", 10),
         "/sim/scene": node.create_publisher(PerceivedScene, "/sim/scene", 100),
         "/sim/ground_truth": node.create_publisher(GroundTruth, "/sim/ground_truth", QoSProfile(
             depth=10, durability=DurabilityPolicy.TRANSIENT_LOCAL)),     # as the sim's
         "/sim/observation": node.create_publisher(Float32MultiArray, "/sim/observation", 100),
-        "/planner/decision": node.create_publisher(String, "/planner/decision", 100),
+        "/planner/decision": node.create_publisher(PlannerDecision, "/planner/decision", 100),
         "/policy/pi_star/description": node.create_publisher(
             String, "/policy/pi_star/description", latched),
         "/unrecorded": node.create_publisher(String, "/unrecorded", 10),
@@ -90,12 +91,16 @@ PUBLISHER = textwrap.dedent(r"""
         return m
 
     def decision(k, d):
-        return String(data=json.dumps({"label": f"e{k}/d{d}", "episode": k, "decision": d,
-                                       "chosen": "pi_star", "belief": [0.5, 0.5],
-                                       "policies": [{"name": "pi_star", "collision_rate": 0.0}]}))
+        m = PlannerDecision(episode=k, decision=d, chosen="pi_star",
+                            targets=[TargetBelief(id=i, p_aggressive=0.5) for i in range(2)],
+                            policies=[PolicyEstimate(name="pi_star", collision_rate=0.0)])
+        m.header.frame_id = f"e{k}/d{d}"
+        return m
 
     def event(kind, k, **kw):
-        return String(data=json.dumps({"event": kind, "episode": k, "seed": 11, **kw}))
+        m = EpisodeEvent(event=kind, episode=k, seed=11, **kw)
+        m.header.frame_id = "map"
+        return m
 
     publish("/policy/pi_star/description", String(data='{"name": "pi_star", "role": "optimal"}'))
     if mode == "late":          # history in the latched queues before anyone listens
@@ -118,7 +123,8 @@ PUBLISHER = textwrap.dedent(r"""
     # The warm-up scene and ground truth are of no episode that starts (episode 2**32 - 1):
     # they wait for its start, then go where pending messages go.
     warmup = {"/clock": Clock(), "/sim/scene": PerceivedScene(episode=2**32 - 1),
-              "/sim/observation": Float32MultiArray(), "/planner/decision": String(data="warmup")}
+              "/sim/observation": Float32MultiArray(),
+              "/planner/decision": PlannerDecision(episode=2**32 - 1, chosen="warmup")}
     if mode != "late":      # (in "late", the ground truth's history is what is tested)
         warmup["/sim/ground_truth"] = GroundTruth(episode=2**32 - 1)
         warmup["/sim/ground_truth"].header.frame_id = "warmup"
@@ -274,11 +280,11 @@ def published(log: Path) -> list[tuple[str, str, str]]:
     return out
 
 
-TYPES = {"/sim/episode": "std_msgs/msg/String", "/clock": "rosgraph_msgs/msg/Clock",
+TYPES = {"/sim/episode": "contingency_msgs/msg/EpisodeEvent", "/clock": "rosgraph_msgs/msg/Clock",
          "/sim/scene": "contingency_msgs/msg/PerceivedScene",
          "/sim/ground_truth": "contingency_msgs/msg/GroundTruth",
          "/sim/observation": "std_msgs/msg/Float32MultiArray",
-         "/planner/decision": "std_msgs/msg/String",
+         "/planner/decision": "contingency_msgs/msg/PlannerDecision",
          "/policy/pi_star/description": "std_msgs/msg/String"}
 
 
@@ -310,7 +316,8 @@ def label_of(topic: str, data: bytes) -> str:
     reader = {"/sim/scene": labels.header_episode_label,
               "/sim/ground_truth": labels.header_episode_label,
               "/sim/observation": labels.multiarray_label,
-              "/planner/decision": labels.json_label, "/sim/episode": labels.json_label}
+              "/planner/decision": labels.header_episode_label,
+              "/sim/episode": labels.header_episode_only_label}
     lab = reader[topic](data) if topic in reader else None
     if lab is None:
         return ""
@@ -342,6 +349,7 @@ def test_one_file_per_episode(make_procs: Callable[[int], Procs], tmp_path: Path
     pub = published(log)
     latched = [m for t, _, m in pub if t == "/policy/pi_star/description"]
     seen: dict[str, list[str]] = {}
+    described: set[int] = set()      # publish times of the latched description, in every file
     for k, f in enumerate(files):
         info = inspect(f)
         assert info.complete, info.problem
@@ -349,6 +357,12 @@ def test_one_file_per_episode(make_procs: Callable[[int], Procs], tmp_path: Path
         assert info.metadata.custom_data["episode"] == str(k)
         assert info.metadata.custom_data["dropped"] == "0"
         msgs = recorded(f)
+        # publish_time is the publisher's source timestamp, as rosbag2 writes it: before the
+        # receive time in log_time (same clock here), never equal to it; a latched message
+        # repeated at a file's start keeps its own.
+        assert msgs and all(0 < m.publish_time_ns < m.log_time_ns for m in msgs)
+        described.update(m.publish_time_ns for m in msgs
+                         if m.topic == "/policy/pi_star/description")
         by_topic: dict[str, list[tuple[str, str]]] = {}
         for m in msgs:
             entry = (label_of(m.topic, m.data), canon(m.topic, m.data))
@@ -395,6 +409,7 @@ def test_one_file_per_episode(make_procs: Callable[[int], Procs], tmp_path: Path
                   "/sim/episode", "/clock"):
         assert sorted(seen[topic]) == sorted(m for t, _, m in pub if t == topic), topic
     assert "0 dropped, 1 label gaps" in procs.log("recorder")
+    assert len(described) == 1           # published once, repeated with its own publish time
 
 
 def deserialize(data: bytes, topic: str) -> Any:
@@ -499,9 +514,8 @@ def test_replay_into_the_recorder(make_procs: Callable[[int], Procs], tmp_path: 
     episode: a finished episode and one the SIGINT cuts short (``_incomplete``, still valid)."""
     from rclpy.serialization import serialize_message
     from rosgraph_msgs.msg import Clock
-    from std_msgs.msg import String
 
-    from contingency_msgs.msg import PerceivedScene
+    from contingency_msgs.msg import EpisodeEvent, PerceivedScene
     from contingency_ros.bag.writer import BagWriter
 
     procs = make_procs(174)
@@ -522,16 +536,15 @@ def test_replay_into_the_recorder(make_procs: Callable[[int], Procs], tmp_path: 
             t += 20_000_000          # 20 ms of bag time apart
 
         for k in (0, 1):
-            put("/sim/episode", String(data=json.dumps(
-                {"event": "start", "episode": k, "seed": 5})))
+            put("/sim/episode", EpisodeEvent(event="start", episode=k, seed=5))
             for d in range(8):
                 put("/clock", Clock())
                 sc = PerceivedScene(episode=k, decision=d, ego_progress_m=float(d))
                 sc.header.frame_id = "map"
                 put("/sim/scene", sc)
             if k == 0:
-                put("/sim/episode", String(data=json.dumps(
-                    {"event": "end", "episode": 0, "seed": 5, "outcome": "success"})))
+                put("/sim/episode", EpisodeEvent(event="end", episode=0, seed=5,
+                                                 outcome="success"))
     out = tmp_path / "bags"
     procs.start("recorder", recorder_argv(out, "close_grace_s:=0.3", "flush_period_s:=0.1",
                                           "exclude_regex:=^/(rosout|parameter_events|"

@@ -5,6 +5,7 @@ import the package; the channels' type hashes are the installed type description
 
 from __future__ import annotations
 
+import array
 import json
 import subprocess
 import sys
@@ -22,9 +23,17 @@ from mcap.reader import make_reader
 from rclpy.serialization import deserialize_message, serialize_message
 
 from contingency_msgs.msg import (
+    EpisodeEvent,
     GroundTruth,
     PerceivedScene,
     PerceivedTarget,
+    PlannerDecision,
+    PlannerPolicies,
+    PolicyAction,
+    PolicyDescription,
+    PolicyEstimate,
+    PolicyStatus,
+    TargetBelief,
     TargetTruth,
 )
 from contingency_ros.bag.msgdefs import MessageDefinitions
@@ -33,7 +42,11 @@ from contingency_ros.bag.writer import BagWriter
 
 PACKAGE = "contingency_msgs"
 TYPES = {"PerceivedTarget": PerceivedTarget, "PerceivedScene": PerceivedScene,
-         "TargetTruth": TargetTruth, "GroundTruth": GroundTruth}
+         "TargetTruth": TargetTruth, "GroundTruth": GroundTruth, "EpisodeEvent": EpisodeEvent,
+         "PlannerDecision": PlannerDecision, "PolicyEstimate": PolicyEstimate,
+         "PolicyAction": PolicyAction, "PolicyDescription": PolicyDescription,
+         "PlannerPolicies": PlannerPolicies, "PolicyStatus": PolicyStatus,
+         "TargetBelief": TargetBelief}
 SOURCE_MSG_DIR = Path(__file__).resolve().parent.parent / PACKAGE / "msg"
 DEFS = MessageDefinitions()
 
@@ -51,7 +64,7 @@ def plain(msg: Any) -> Any:
     """An rclpy message as plain JSON-able Python, field by field."""
     if hasattr(msg, "get_fields_and_field_types"):
         return {f: plain(getattr(msg, f)) for f in msg.get_fields_and_field_types()}
-    if isinstance(msg, (list, tuple)):
+    if isinstance(msg, (list, tuple, array.array)):
         return [plain(m) for m in msg]
     return msg
 
@@ -78,6 +91,60 @@ def ground_truth(k: int) -> GroundTruth:
                              speed_mps=9.1 - 0.3 * i, perceived=i < k % 3)
                  for i in range(3)]
     return m
+
+
+def episode_event(k: int) -> EpisodeEvent:
+    m = EpisodeEvent(episode=7, event=EpisodeEvent.EVENT_END if k % 2 else EpisodeEvent.EVENT_START,
+                     seed=2**31 - 1, mode="lockstep", sim_time_s=100.25 + k,
+                     outcome=EpisodeEvent.OUTCOME_COLLISION if k % 2 else "", steps=k,
+                     score=-1.5 * k, late_commands=k // 2, fallback_decisions=k // 3)
+    m.header.stamp.sec, m.header.stamp.nanosec = 100 + k, 250_000_000
+    m.header.frame_id = "map"
+    return m
+
+
+def decision(k: int) -> PlannerDecision:
+    m = PlannerDecision(episode=7, decision=k, planner_seed=3, chosen="pi1",
+                        source=PlannerDecision.SOURCE_MIRROR, reason="ünï: no action" * (k % 2),
+                        action=k % 6, accel_mps2=-2.0 + 0.5 * (k % 6), served_action=-1 + k % 3,
+                        targets=[TargetBelief(id=i, p_aggressive=0.5 + 0.125 * i)
+                                 for i in range(k % 4)], configurations=8,
+                        enumerated=bool(k % 2), rollout_decisions=20, compute_time_ms=1.25,
+                        act_ms=1.5, latency_ms=2.75, observation_checked=True,
+                        observation_consistent=bool(k % 2), fallback_collision_rate=0.0)
+    m.header.stamp.sec, m.header.stamp.nanosec = 100 + k, 250_000_000
+    m.header.frame_id = f"e7/d{k}"
+    m.policies = [PolicyEstimate(name=n, role=r, weights_sha256=c * 64, instance="0123abcd",
+                                 collision_rate=0.25 * i, clear_decisions=6.5 + k,
+                                 clear_time_s=(6.5 + k) / 2)
+                  for i, (n, r, c) in enumerate((("pi_star", "optimal", "a"),
+                                                 ("pi1", "contingency", "b"))[:1 + k % 2])]
+    return m
+
+
+def policy_action(k: int) -> PolicyAction:
+    m = PolicyAction(episode=7, decision=k, action=k % 6, accel_mps2=-2.0 + 0.5 * (k % 6),
+                     q_values=[-1.5 + 0.25 * i + k for i in range(6)], weights_sha256="b" * 64,
+                     instance="0123abcd")
+    m.header.stamp.sec, m.header.stamp.nanosec = 100 + k, 250_000_000
+    m.header.frame_id = f"e7/d{k}"
+    return m
+
+
+def description(k: int) -> PolicyDescription:
+    return PolicyDescription(name="pi1", role=PolicyDescription.ROLE_CONTINGENCY,
+                             checkpoint="/models/pi1.safetensors", weights_sha256="b" * 64,
+                             weights_bytes=2**40 + k, metadata_json='{"name": "pi1", "x": [1]}',
+                             node="/policy_pi1", instance="0123abcd", since_wall_s=1.7e9 + k)
+
+
+def planner_policies(k: int) -> PlannerPolicies:
+    return PlannerPolicies(wall_time_s=1.7e9 + k, usable=["pi_star", "pi1"][:k % 3],
+                           policies=[PolicyStatus(name="pi1", role="contingency",
+                                                  weights_sha256="b" * 64, instance="0123abcd",
+                                                  state=PolicyStatus.STATE_WAITING_FOR_WEIGHTS,
+                                                  alive=bool(k % 2), reason="", resets=k,
+                                                  advertised_wall_s=1.7e9)] * (k % 3))
 
 
 # ----------------------------------------------------------------------- the generated classes
@@ -107,6 +174,31 @@ def test_classes_fields_and_constants() -> None:
         "header": "std_msgs/Header", "seed": "uint32", "episode": "uint32",
         "decision": "uint32", "ego_progress_m": "double", "ego_speed_mps": "double",
         "targets": "sequence<contingency_msgs/TargetTruth>"}
+    assert PolicyAction.get_fields_and_field_types() == {
+        "header": "std_msgs/Header", "episode": "uint32", "decision": "uint32",
+        "action": "uint8", "accel_mps2": "double", "q_values": "sequence<float>",
+        "weights_sha256": "string", "instance": "string"}
+    fields = PlannerDecision.get_fields_and_field_types()
+    assert list(fields)[:4] == ["header", "episode", "decision", "planner_seed"]
+    assert (fields["policies"], fields["targets"]) == (
+        "sequence<contingency_msgs/PolicyEstimate>", "sequence<contingency_msgs/TargetBelief>")
+    assert (PlannerDecision.SOURCE_POLICY_NODE, PlannerDecision.SOURCE_MIRROR,
+            PlannerDecision.SOURCE_FALLBACK) == ("policy_node", "mirror", "fallback")
+    assert (EpisodeEvent.EVENT_START, EpisodeEvent.EVENT_END) == ("start", "end")
+    assert list(EpisodeEvent.get_fields_and_field_types())[:3] == ["header", "episode", "event"]
+    assert PolicyStatus.STATE_USABLE == "usable"
+    assert PolicyDescription.ROLE_OPTIMAL == "optimal"
+
+
+def test_every_field_is_commented_with_its_meaning() -> None:
+    """``ros2 interface show`` explains each field: every field and constant line of every
+    .msg has a comment, and every one of a physical quantity names its unit."""
+    for path in sorted(SOURCE_MSG_DIR.glob("*.msg")):
+        for line in path.read_text().splitlines():
+            if not line.strip() or line.startswith("#"):
+                continue
+            code, _, comment = line.partition("#")
+            assert comment.strip() or "=" in code, f"{path.name}: no comment on {line!r}"
 
 
 @pytest.mark.parametrize("msg", [
@@ -114,7 +206,9 @@ def test_classes_fields_and_constants() -> None:
                     speed_variance_m2ps2=0.0625),
     TargetTruth(id=4, behaviour=TargetTruth.AGGRESSIVE, desired_speed_mps=13.0,
                 distance_m=42.0, speed_mps=1 / 3, perceived=True),
-    scene(0), scene(2), scene(5), ground_truth(0), ground_truth(4)],
+    scene(0), scene(2), scene(5), ground_truth(0), ground_truth(4), episode_event(0),
+    episode_event(1), decision(0), decision(3), policy_action(2), description(1),
+    planner_policies(0), planner_policies(2)],
     ids=lambda m: type(m).__name__)
 def test_rclpy_round_trip(msg: Any) -> None:
     data = serialize_message(msg)
@@ -127,7 +221,15 @@ def test_rclpy_round_trip(msg: Any) -> None:
 
 # ----------------------------------------------------------------------------------- the bag
 TOPICS = {"/sim/scene": "contingency_msgs/msg/PerceivedScene",
-          "/sim/ground_truth": "contingency_msgs/msg/GroundTruth"}
+          "/sim/ground_truth": "contingency_msgs/msg/GroundTruth",
+          "/sim/episode": "contingency_msgs/msg/EpisodeEvent",
+          "/planner/decision": "contingency_msgs/msg/PlannerDecision",
+          "/planner/policies": "contingency_msgs/msg/PlannerPolicies",
+          "/policy/pi1/action": "contingency_msgs/msg/PolicyAction",
+          "/policy/pi1/description": "contingency_msgs/msg/PolicyDescription"}
+MAKE = {"/sim/scene": scene, "/sim/ground_truth": ground_truth, "/sim/episode": episode_event,
+        "/planner/decision": decision, "/planner/policies": planner_policies,
+        "/policy/pi1/action": policy_action, "/policy/pi1/description": description}
 N = 6
 
 # Run in a fresh interpreter of this venv in which contingency_msgs cannot be imported: both
@@ -164,7 +266,11 @@ READER = textwrap.dedent("""
             out["rosbags"].append([conn.topic, conn.msgtype, t,
                                    plain(reader.deserialize(raw, conn.msgtype))])
         truth = reader.typestore.types["contingency_msgs/msg/TargetTruth"]
-        out["constants"] = {"COOPERATIVE": truth.COOPERATIVE, "AGGRESSIVE": truth.AGGRESSIVE}
+        decision = reader.typestore.types["contingency_msgs/msg/PlannerDecision"]
+        event = reader.typestore.types["contingency_msgs/msg/EpisodeEvent"]
+        out["constants"] = {"COOPERATIVE": truth.COOPERATIVE, "AGGRESSIVE": truth.AGGRESSIVE,
+                            "SOURCE_MIRROR": decision.SOURCE_MIRROR,
+                            "OUTCOME_TIMEOUT": event.OUTCOME_TIMEOUT}
     for m in read_ros2_messages(sys.argv[1]):
         out["mcap_ros2"].append([m.channel.topic, m.schema.name, m.log_time_ns,
                                  plain(m.ros_msg)])
@@ -175,8 +281,8 @@ READER = textwrap.dedent("""
 
 def write_bag(path: Path, schema_edit: tuple[str, str] | None = None,
               ) -> list[tuple[str, str, int, Any]]:
-    """``N`` scenes and ground truths through ``BagWriter``; with ``schema_edit`` (old, new)
-    the PerceivedScene schema text stored in the bag has ``old`` replaced by ``new``."""
+    """``N`` messages of each of ``TOPICS`` through ``BagWriter``; with ``schema_edit`` (old,
+    new) the PerceivedScene schema text stored in the bag has ``old`` replaced by ``new``."""
     written = []
     with BagWriter(path, chunk_size=512) as w:
         for topic, type_name in TOPICS.items():
@@ -187,8 +293,9 @@ def write_bag(path: Path, schema_edit: tuple[str, str] | None = None,
             else:
                 w.add_topic(topic, type_name, qos)
         for k in range(N):
-            for topic, msg in (("/sim/scene", scene(k)), ("/sim/ground_truth", ground_truth(k))):
-                t = 5_000_000_000 + 100_000_000 * k + (topic == "/sim/ground_truth")
+            for i, topic in enumerate(TOPICS):
+                msg = MAKE[topic](k)
+                t = 5_000_000_000 + 100_000_000 * k + i
                 w.write(topic, serialize_message(msg), t)
                 written.append((topic, TOPICS[topic], t, msg))
     return written
@@ -206,17 +313,32 @@ def test_bag_decodes_without_the_package(tmp_path: Path) -> None:
     written = write_bag(path)
     got = read_elsewhere(path)
     expected = [[topic, type_name, t, plain(msg)] for topic, type_name, t, msg in written]
-    assert len(expected) == 2 * N
+    assert len(expected) == len(TOPICS) * N
     assert got["rosbags"] == expected
     assert got["mcap_ros2"] == expected
-    assert got["constants"] == {"COOPERATIVE": 0, "AGGRESSIVE": 1}
+    assert got["constants"] == {"COOPERATIVE": 0, "AGGRESSIVE": 1, "SOURCE_MIRROR": "mirror",
+                                "OUTCOME_TIMEOUT": "timeout"}
+
     # spot checks, in case ``plain`` were to flatten both sides alike
-    truth = got["mcap_ros2"][2 * 4 + 1][3]
+    def nth(reader: str, topic: str, k: int) -> Any:
+        return [m for t, _, _, m in got[reader] if t == topic][k]
+
+    truth = nth("mcap_ros2", "/sim/ground_truth", 4)
     assert truth["seed"] == 2**32 - 1 and truth["header"]["stamp"]["sec"] == 104
     assert [x["behaviour"] for x in truth["targets"]] == [0, 1, 0]
     assert [x["perceived"] for x in truth["targets"]] == [True, False, False]
     assert truth["targets"][2]["desired_speed_mps"] == 11.0 + 2 / 7
-    assert len(got["rosbags"][2 * 5][3]["targets"]) == 2
+    assert len(nth("rosbags", "/sim/scene", 5)["targets"]) == 2
+    for reader in ("rosbags", "mcap_ros2"):
+        d = nth(reader, "/planner/decision", 3)
+        assert [(t["id"], t["p_aggressive"]) for t in d["targets"]] == [(0, 0.5), (1, 0.625),
+                                                                         (2, 0.75)]
+        assert [p["name"] for p in d["policies"]] == ["pi_star", "pi1"]
+        assert d["policies"][1]["collision_rate"] == 0.25 and d["reason"] == "ünï: no action"
+        assert nth(reader, "/policy/pi1/action", 1)["q_values"] == [-0.5, -0.25, 0, 0.25, 0.5,
+                                                                     0.75]
+        assert nth(reader, "/sim/episode", 1)["outcome"] == "collision"
+        assert nth(reader, "/policy/pi1/description", 0)["weights_bytes"] == 2**40
 
 
 def test_readers_follow_the_bags_schema_not_an_installed_one(tmp_path: Path) -> None:
@@ -256,3 +378,34 @@ def test_channels_carry_the_installed_type_hash(tmp_path: Path) -> None:
         store = get_typestore(Stores.EMPTY)
         store.register(get_types_from_msg(schema.data.decode(), type_name))
         assert store.hash_rihs01(type_name) == hashes[type_name]
+
+
+def test_rosbags_reads_every_layout() -> None:
+    """rmw_fastrtps sizes a serialized message by an estimate that counts alignment padding
+    for an empty sequence of 8-byte numbers, and rosbags refuses a message with more than 3
+    trailing bytes: such fields would make some messages unreadable depending on the lengths
+    of the strings before them. Every type, with empty and filled sequences after strings of
+    every length modulo 8, decodes with rosbags from its bag schema."""
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    store = get_typestore(Stores.ROS2_JAZZY)     # std_msgs/Header from there
+    for name in TYPES:
+        store.register(get_types_from_msg(installed(name, ".msg").read_text(),
+                                          f"{PACKAGE}/msg/{name}"))
+    makers = [scene, ground_truth, episode_event, decision, policy_action, description,
+              planner_policies]
+    checked = 0
+    for make in makers:
+        for k in range(6):
+            for pad in range(8):
+                msg = make(k)
+                for field, kind in msg.get_fields_and_field_types().items():
+                    if kind == "string":
+                        setattr(msg, field, "x" * pad)
+                if hasattr(msg, "header"):
+                    msg.header.frame_id = "y" * pad
+                name = type(msg).__name__
+                got = store.deserialize_cdr(serialize_message(msg), f"{PACKAGE}/msg/{name}")
+                assert got.__msgtype__ == f"{PACKAGE}/msg/{name}"
+                checked += 1
+    assert checked == len(makers) * 6 * 8

@@ -455,18 +455,26 @@ ECHOES: list[tuple[str, str, bool, Any]] = [
     ("/sim/scene", "contingency_msgs/msg/PerceivedScene", False,
      lambda d: d["header"]["frame_id"] == "map" and d["ego_speed_mps"] >= 0.0
      and isinstance(d["targets"], list) and d["decision"] >= 0),
-    ("/planner/decision", "std_msgs/msg/String", False,
-     lambda d: {"label", "chosen", "source", "policies", "belief"} <= set(json.loads(d["data"]))),
+    ("/planner/decision", "contingency_msgs/msg/PlannerDecision", False,
+     lambda d: re.fullmatch(r"e\d+/d\d+", d["header"]["frame_id"]) is not None
+     and d["source"] in ("policy_node", "mirror") and d["chosen"] in ("pi_star", "pi1")
+     and [p["name"] for p in d["policies"]] == ["pi_star", "pi1"]
+     and all(0.0 <= t["p_aggressive"] <= 1.0 for t in d["targets"])),
     ("/sim/ground_truth", "contingency_msgs/msg/GroundTruth", True,
      lambda d: d["seed"] == 0 and all(t["behaviour"] in (0, 1) for t in d["targets"])),
-    ("/sim/episode", "std_msgs/msg/String", True,
-     lambda d: json.loads(d["data"])["event"] in ("start", "end")),
-    ("/planner/policies", "std_msgs/msg/String", True,
-     lambda d: json.loads(d["data"])["usable"] == ["pi_star", "pi1"]),
+    ("/sim/episode", "contingency_msgs/msg/EpisodeEvent", True,
+     lambda d: d["event"] in ("start", "end") and d["seed"] == 0),
+    ("/planner/policies", "contingency_msgs/msg/PlannerPolicies", True,
+     lambda d: d["usable"] == ["pi_star", "pi1"]
+     and {p["state"] for p in d["policies"]} == {"usable"}),
+    ("/policy/pi1/description", "contingency_msgs/msg/PolicyDescription", True,
+     lambda d: d["name"] == "pi1" and d["role"] == "contingency"
+     and json.loads(d["metadata_json"])["weights_sha256"] == d["weights_sha256"]),
     ("/planner/command", "geometry_msgs/msg/AccelStamped", False,
      lambda d: re.fullmatch(r"e\d+/d\d+", d["header"]["frame_id"]) is not None),
-    ("/policy/pi1/action", "std_msgs/msg/Float32MultiArray", False,
-     lambda d: len(d["data"]) == 7),
+    ("/policy/pi1/action", "contingency_msgs/msg/PolicyAction", False,
+     lambda d: len(d["q_values"]) == 6 and 0 <= d["action"] < 6
+     and re.fullmatch(r"[0-9a-f]{64}", d["weights_sha256"]) is not None),
     ("/sim/observation", "std_msgs/msg/Float32MultiArray", False,
      lambda d: len(d["data"]) > 0 and re.fullmatch(r"e\d+/d\d+", d["layout"]["dim"][0]["label"])
      is not None),
@@ -500,6 +508,72 @@ def test_ros2_topic_echo_decodes_the_topics(run_stack: RunStack) -> None:
         if not ok:
             failures.append(f"{topic} (exit {code}):\n{text[:3000]}")
     assert not failures, "\n".join(failures)
+
+
+def _node_info(text: str) -> dict[str, dict[str, str]]:
+    """``ros2 node info`` output: section ("Subscribers", "Publishers", "Service Servers",
+    ...) -> {name: type}."""
+    out: dict[str, dict[str, str]] = {}
+    section = None
+    for line in text.splitlines():
+        if re.fullmatch(r"  [A-Z][A-Za-z ]+:", line):
+            section = line.strip()[:-1]
+            out[section] = {}
+        elif section is not None and line.startswith("    ") and ": " in line:
+            name, _, type_name = line.strip().partition(": ")
+            out[section][name] = type_name
+    return out
+
+
+def test_ros2_node_info_shows_the_documented_endpoints(run_stack: RunStack) -> None:
+    """Each node's publishers, subscriptions and services are those docs/runtime.md's topic
+    table gives it (publisher and subscribers columns), with the documented types: nothing
+    missing, and no endpoint on a table topic that the table does not name."""
+    from builders import runtime_topic_table
+
+    run_stack.ensure_driving()
+    table = runtime_topic_table()
+    policies = {"policy_pi_star": "pi_star", "policy_pi1": "pi1"}
+    executable = {"sim_node": "sim_node", "planner_node": "planner_node",
+                  "recorder_node": "recorder_node", **dict.fromkeys(policies, "policy_node")}
+
+    def expand(topic: str, node: str) -> list[str]:
+        if "<name>" not in topic:
+            return [topic]
+        names = [policies[node]] if node in policies and executable[node] == "policy_node" \
+            else list(policies.values())
+        return [topic.replace("<name>", n) for n in names]
+
+    def expected(node: str) -> dict[str, dict[str, str]]:
+        want: dict[str, dict[str, str]] = {"Publishers": {}, "Subscribers": {},
+                                           "Service Servers": {}}
+        for topic, row in table.items():
+            for column, section in (("publishers", "Service Servers" if row["service"]
+                                     else "Publishers"), ("subscribers", "Subscribers")):
+                if row["service"] and column == "subscribers":
+                    continue        # clients: stack_summary only
+                if executable[node] in row[column]:   # type: ignore[operator]
+                    for name in expand(topic, node):
+                        want[section][name] = str(row["type"])
+        return want
+
+    every = {name for node in executable for topic in table for name in expand(topic, node)}
+    failures = []
+    for node in executable:
+        want = expected(node)
+        for _ in range(10):         # --no-daemon: discovery may not be complete at once
+            out = ros2(run_stack.tools, run_stack.env, "node", "info", "--no-daemon",
+                       f"/{node}")
+            shown = _node_info(out.stdout)
+            got = {section: {n: t for n, t in shown.get(section, {}).items() if n in every}
+                   for section in want}
+            if got == want:
+                break
+            time.sleep(0.5)
+        if got != want:
+            failures.append(f"/{node}: documented {want}\nshown (table topics) {got}\n"
+                            f"{out.stdout}{out.stderr}")
+    assert not failures, "\n\n".join(failures)
 
 
 def test_ros2_param_set_swaps_a_checkpoint_while_driving(run_stack: RunStack) -> None:
@@ -558,8 +632,8 @@ def test_launch_runs_the_episodes_then_stops_every_node(tools: Tools, tmp_path: 
     """episodes, seed, planner_seed, record and bag_dir each change what runs; the launch
     ends by itself, having printed the summary as contingency-stack does."""
     from rclpy.serialization import deserialize_message
-    from std_msgs.msg import String
 
+    from contingency_msgs.msg import PlannerDecision
     from contingency_ros.bag.reader import bag_files, iter_messages
 
     t0 = time.monotonic()
@@ -587,9 +661,9 @@ def test_launch_runs_the_episodes_then_stops_every_node(tools: Tools, tmp_path: 
     assert [re.sub(r"^\d{8}-\d{6}_", "", b.name) for b in bags] == [
         f"e000{k}_s3_{outcome}.mcap" for k, (_, _, outcome, _) in enumerate(episodes)], bags
     for bag, (_, _, _, steps) in zip(bags, episodes, strict=True):
-        decisions = [json.loads(deserialize_message(raw.data, String).data)
+        decisions = [deserialize_message(raw.data, PlannerDecision)
                      for raw in iter_messages(bag, ["/planner/decision"])]
-        assert decisions and {d["planner_seed"] for d in decisions} == {7}, bag
+        assert decisions and {d.planner_seed for d in decisions} == {7}, bag
         assert len(decisions) == int(steps), (bag, len(decisions), steps)
     print(f"ros2 launch, 2 episodes recorded: {wall:.1f} s")
 

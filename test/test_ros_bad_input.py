@@ -1,6 +1,7 @@
 """Bad input over the wire: the test process publishes malformed observations, scenes
-(contingency_msgs/PerceivedScene), weights, descriptions, commands and episode events into a
-running stack (real processes, realtime sim at 10 Hz). Every one must be dropped with a
+(contingency_msgs/PerceivedScene), weights, descriptions and actions (PolicyDescription,
+PolicyAction), commands, episode events (EpisodeEvent) and policy listings (PlannerPolicies)
+into a running stack (real processes, realtime sim at 10 Hz). Every one must be dropped with a
 diagnostic naming the problem; no node may crash, and the commands must keep coming from
 trusted policies."""
 
@@ -17,11 +18,22 @@ import pytest
 import torch
 from geometry_msgs.msg import AccelStamped
 from safetensors.torch import save as safetensors_save
-from std_msgs.msg import Float32MultiArray, MultiArrayDimension, String
+from std_msgs.msg import Float32MultiArray, MultiArrayDimension
 
-from contingency_msgs.msg import PerceivedScene, PerceivedTarget
+from contingency_msgs.msg import (
+    EpisodeEvent,
+    PerceivedScene,
+    PerceivedTarget,
+    PlannerPolicies,
+    PolicyAction,
+)
 from contingency_ros.ros import qos, topics
-from contingency_ros.ros.convert import DIGEST_PREFIX, action_msg, json_msg, weights_msg
+from contingency_ros.ros.convert import (
+    DIGEST_PREFIX,
+    action_msg,
+    description_msg,
+    weights_msg,
+)
 from contingency_ros.ros.testing import NodeSet, Probe, write_checkpoints
 from contingency_ros.ros.topics import Label
 from contingency_ros.scenario import load_scenario
@@ -72,7 +84,12 @@ def env(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Env]:
         # stalled or crashed node would break, but a loaded machine's scheduling should not.
         nodes.start("sim_node", "sim_node", {"mode": "realtime", "realtime_rate_hz": 10.0,
                                              "command_timeout_s": 2.0, "seed": 11})
-        nodes.start("planner_node", "planner_node", {"max_weights_bytes": 1 << 20})
+        # The impostors of the tests below are listed: their content, not their name, must
+        # be what the planner refuses them for.
+        nodes.start("planner_node", "planner_node", {
+            "max_weights_bytes": 1 << 20,
+            "policies": ["pi_star:optimal", "pi1:contingency", "forged:contingency",
+                         "huge:contingency", "bf16:contingency", "garbled:other"]})
         nodes.start("policy_node", "policy_pi_star", {
             "policy_name": "pi_star", "role": "optimal", "checkpoint": str(models / "pi_star")})
         nodes.start("policy_node", "policy_pi1", {
@@ -201,14 +218,14 @@ def test_weights_failing_digest_and_oversize_weights_are_refused(env: Env) -> No
     # "forged": pi_star's metadata and digest, pi1's weights claiming to be pi_star's.
     for name, weights in (("forged", other_weights), ("huge", b"\0" * (2 << 20)),
                           ("bf16", bf16)):
-        desc = {"name": name, "role": "contingency", "weights_sha256": meta["weights_sha256"],
-                "metadata": meta, "since_wall_s": time.time()}
-        env.probe.publish(json_msg(desc), topics.policy_topic(name, "description"), qos.LATCHED,
+        desc = description_msg(name, "contingency", "", meta["weights_sha256"], len(weights),
+                               meta, "/impostor", "", time.time())
+        env.probe.publish(desc, topics.policy_topic(name, "description"), qos.LATCHED,
                           subscribers=0)
         env.probe.publish(weights_msg(weights, meta["weights_sha256"]),
                           topics.policy_topic(name, "weights"), qos.LATCHED, subscribers=0)
         # Alive: only the weights can be the reason for refusing it.
-        env.probe.publisher(Float32MultiArray, topics.policy_topic(name, "action"),
+        env.probe.publisher(PolicyAction, topics.policy_topic(name, "action"),
                             qos.action_publisher())
     got = env.expect("planner_node", "refused_weights", 3, since, timeout_s=30.0)
     texts = " | ".join(s.message for s in got)
@@ -228,20 +245,50 @@ def test_weights_failing_digest_and_oversize_weights_are_refused(env: Env) -> No
 
 
 def test_bad_description_and_bad_action(env: Env) -> None:
-    since = time.monotonic()
-    env.probe.publish(String(data="{not json"), topics.policy_topic("garbled", "description"),
-                      qos.LATCHED, subscribers=0)
-    env.expect("planner_node", "bad_description", 1, since, timeout_s=30.0)
-    # An action with an index outside the action set, on a known policy's topic.
-    pub = env.probe.publisher(Float32MultiArray, topics.policy_topic("pi1", "action"),
-                              qos.action_publisher())
-    assert env.probe.wait(lambda: pub.get_subscription_count() >= 1, 15.0)
     import numpy as np
 
-    msg = action_msg(Label(0, 0), 0, np.zeros(6, np.float32), "0" * 64)
-    msg.data[0] = 17.0
-    pub.publish(msg)
-    env.expect("planner_node", "bad_action", 1, since)
+    since = time.monotonic()
+    topic = topics.policy_topic("garbled", "description")
+    meta = json.loads((env.models / "pi1_rbinit.json").read_text())
+
+    def garbled(**fields: object) -> object:
+        msg = description_msg("garbled", "other", "", meta["weights_sha256"], 1, meta, "/x", "",
+                              time.time())
+        for k, v in fields.items():
+            setattr(msg, k, v)
+        return msg
+
+    env.probe.publish(garbled(metadata_json="{not json"), topic, qos.LATCHED, subscribers=0)
+    env.expect("planner_node", "bad_description", 1, since, timeout_s=30.0)
+    # The planner is subscribed now: each of these arrives too. One at a time: the latched
+    # topic keeps only the latest message, so one sent before the previous was delivered
+    # could replace it.
+    for n, fields in enumerate(({"metadata_json": "[1, 2]"}, {"role": "boss"},
+                                {"name": "someone_else"}, {"weights_sha256": "not hex"},
+                                {"instance": "x y"}), start=2):
+        env.probe.publish(garbled(**fields), topic, qos.LATCHED)
+        env.expect("planner_node", "bad_description", n, since)
+    got = env.problems("planner_node", "bad_description", since)
+    texts = " | ".join(s.message for s in got)
+    for needle in ("not valid JSON", "expected an object", "role 'boss'", "names policy",
+                   "weights_sha256", "instance"):
+        assert needle in texts, (needle, texts)
+    # Actions outside the action set, with NaN or too few Q-values, from a malformed process
+    # id, on a known policy's topic.
+    pub = env.probe.publisher(PolicyAction, topics.policy_topic("pi1", "action"),
+                              qos.action_publisher())
+    assert env.probe.wait(lambda: pub.get_subscription_count() >= 1, 15.0)
+    q = np.zeros(6, np.float32)
+    bad = [action_msg(Label(0, 0), 17, q, "0" * 64),
+           action_msg(Label(0, 0), 0, np.full(6, np.nan, np.float32), "0" * 64),
+           action_msg(Label(0, 0), 0, q[:5], "0" * 64),
+           action_msg(Label(0, 0), 0, q, "0" * 64, "x y")]
+    for msg in bad:
+        pub.publish(msg)
+    got = env.expect("planner_node", "bad_action", len(bad), since)
+    texts = " | ".join(s.message for s in got)
+    for needle in ("action index 17", "NaN or inf", "5 Q-values", "instance 'x y'"):
+        assert needle in texts, (needle, texts)
 
 
 def test_bad_commands_and_episode_events(env: Env) -> None:
@@ -257,12 +304,19 @@ def test_bad_commands_and_episode_events(env: Env) -> None:
     assert "not in the action set" in texts and "acceleration is nan" in texts, texts
     # The policy nodes read the episode events (the planner does not subscribe to them: it
     # starts an episode at its first scene). Subscribers: both policies and the probe.
-    for text in ("not json", json.dumps({"event": "start", "episode": "x", "seed": 0}),
-                 json.dumps([1, 2])):
-        env.probe.publish(String(data=text), topics.EPISODE, qos.EPISODE, subscribers=3)
-    env.expect("policy_pi_star", "bad_episode_event", 3, since)
-    env.expect("policy_pi1", "bad_episode_event", 3, since)
+    for event in (EpisodeEvent(event="restart", episode=FAR_EPISODE), EpisodeEvent(),
+                  EpisodeEvent(event="end", episode=FAR_EPISODE, outcome="crash")):
+        env.probe.publish(event, topics.EPISODE, qos.EPISODE, subscribers=3)
+    for node in ("policy_pi_star", "policy_pi1"):
+        got = env.expect(node, "bad_episode_event", 3, since)
+        texts = " | ".join(s.message for s in got)
+        assert "'restart'" in texts and "''" in texts and "'crash'" in texts, texts
     assert not env.problems("planner_node", "bad_episode_event", since)
+    # A policy listing naming no valid policy (the sim reads it to decide when to start).
+    env.probe.publish(PlannerPolicies(usable=["no good", ""]), topics.PLANNER_POLICIES,
+                      qos.LATCHED, subscribers=2)
+    got = env.expect("sim_node", "bad_planner_policies", 1, since)
+    assert "'no good'" in got[0].message, got[0].message
 
 
 def test_nodes_survived_and_commands_kept_coming_from_trusted_policies(env: Env) -> None:

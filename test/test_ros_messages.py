@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import ast
 import copy
+import json
 import math
 import os
 import stat
@@ -16,10 +17,10 @@ import pytest
 import rclpy
 from geometry_msgs.msg import AccelStamped
 from rclpy.parameter import Parameter
-from std_msgs.msg import Float32MultiArray, String, UInt8MultiArray
+from std_msgs.msg import Float32MultiArray, UInt8MultiArray
 
+from contingency_msgs.msg import EpisodeEvent, PerceivedTarget, PlannerDecision, PlannerPolicies
 from contingency_msgs.msg import PerceivedScene as PerceivedSceneMsg
-from contingency_msgs.msg import PerceivedTarget
 from contingency_ros.cli.stack import read_config, stack_nodes
 from contingency_ros.episodes import episode_initial_state
 from contingency_ros.perception import PerceivedScene, Perception
@@ -30,14 +31,22 @@ from contingency_ros.ros.convert import (
     SceneCodec,
     action_msg,
     command_msg,
+    decision_msg,
+    description_msg,
+    episode_end_msg,
+    episode_start_msg,
     ground_truth_msg,
     observation_msg,
     odom_msg,
     parse_action,
     parse_command,
+    parse_decision,
+    parse_description,
     parse_episode_event,
     parse_observation,
+    parse_planner_policies,
     parse_weights,
+    planner_policies_msg,
     weights_msg,
 )
 from contingency_ros.ros.processes import ros_value
@@ -189,18 +198,89 @@ def test_observation_and_action_round_trip_and_validation(sim: Simulator) -> Non
     assert (served.label, served.action, served.digest) == (Label(1, 2), 5, "ab" * 32)
     assert served.instance is None
     assert np.array_equal(served.q_values, q)
-    # The serving process's instance id: a third dimension of size 1, the layout 1 x 7 x 1.
-    msg = action_msg(Label(1, 2), 5, q, "ab" * 32, "0123abcd")
-    assert [(d.size, d.stride) for d in msg.layout.dim] == [(1, 7), (7, 7), (1, 1)]
+    # contingency_msgs/PolicyAction: the label as fields and header.frame_id, the action's
+    # acceleration, the serving process's instance id.
+    msg = action_msg(Label(1, 2), 5, q, "ab" * 32, "0123abcd", 2.0, 1_500_000_000)
+    assert (msg.episode, msg.decision, msg.header.frame_id) == (1, 2, "e1/d2")
+    assert (msg.action, msg.accel_mps2, msg.header.stamp.sec) == (5, 2.0, 1)
     assert parse_action(msg, 6).instance == "0123abcd"
-    msg.layout.dim[2].label = "instance:" + "x y"
+    msg.instance = "x y"
     with pytest.raises(MessageError, match="instance"):
         parse_action(msg, 6)
-    for index in (6.0, -1.0, 2.5, math.nan):
-        msg = action_msg(Label(1, 2), 0, q, "ab" * 32)
-        msg.data[0] = index
-        with pytest.raises(MessageError):
-            parse_action(msg, 6)
+    msg = action_msg(Label(1, 2), 6, q, "ab" * 32)
+    with pytest.raises(MessageError, match="action index 6"):
+        parse_action(msg, 6)
+    for bad_q, needle in ((q[:5], "5 Q-values"), (np.full(6, np.nan, np.float32), "NaN")):
+        with pytest.raises(MessageError, match=needle):
+            parse_action(action_msg(Label(1, 2), 0, bad_q, "ab" * 32), 6)
+
+
+def test_decision_policies_and_description_round_trip() -> None:
+    payload = {
+        "episode": 3, "decision": 7, "planner_seed": 5,
+        "policies": [{"name": "pi_star", "role": "optimal", "weights_sha256": "ab" * 32,
+                      "instance": "0123abcd", "collision_rate": 0.25, "clear_decisions": 6.5},
+                     {"name": "pi1", "role": "contingency", "weights_sha256": "cd" * 32,
+                      "instance": None, "collision_rate": 0.0, "clear_decisions": 9.0}],
+        "chosen": "pi1", "source": "mirror", "action": 2, "accel_mps2": -1.0,
+        "served_action": None, "belief": [0.5, 0.875], "target_ids": [0, 3],
+        "configurations": 4, "enumerated": True, "rollout_decisions": 20,
+        "compute_time_ms": 1.5, "act_ms": 2.0, "latency_ms": 2.5,
+        "observation_consistent": None, "reason": "no action from pi1 within 50 ms"}
+    msg = decision_msg(payload, 2_500_000_000, 0.5)
+    assert msg.header.frame_id == "e3/d7" and msg.served_action == -1
+    assert [p.clear_time_s for p in msg.policies] == [3.25, 4.5]
+    assert [(t.id, t.p_aggressive) for t in msg.targets] == [(0, 0.5), (3, 0.875)]
+    d = parse_decision(msg)
+    for p in d["policies"]:
+        p.pop("clear_time_s")
+    assert d == {**payload, "label": "e3/d7", "stamp_s": 2.5}
+    # The fallback: its own collision rate; a checked observation; a served action.
+    fallback = {**payload, "policies": [], "chosen": "fallback", "source": "fallback",
+                "served_action": 4, "observation_consistent": False,
+                "fallback_collision_rate": 0.125}
+    del fallback["reason"]
+    d = parse_decision(decision_msg(fallback, 0, 0.5))
+    assert d == {**fallback, "label": "e3/d7", "stamp_s": 0.0}
+    assert PlannerDecision.SOURCE_FALLBACK == PlannerDecision.CHOSEN_FALLBACK == "fallback"
+    with pytest.raises(ValueError):
+        decision_msg({**payload, "belief": [0.5]}, 0, 0.5)    # one per target id
+
+    listing = {"usable": ["pi_star"], "wall_time_s": 12.5, "policies": [
+        {"name": "pi1", "role": "", "weights_sha256": None, "instance": None,
+         "state": "no_description", "alive": False, "reason": None, "resets": 0,
+         "advertised_wall_s": None},
+        {"name": "pi_star", "role": "optimal", "weights_sha256": "ab" * 32,
+         "instance": "0123abcd", "state": "usable", "alive": True, "reason": None,
+         "resets": 2, "advertised_wall_s": 11.0}]}
+    assert parse_planner_policies(planner_policies_msg(listing)) == listing
+    assert parse_planner_policies(PlannerPolicies())["wall_time_s"] == 0.0
+
+    desc = description_msg("pi1", "contingency", "/m/pi1.safetensors", "cd" * 32, 1234,
+                           {"name": "pi1", "nested": {"x": [1, 2]}}, "/policy_pi1",
+                           "0123abcd", 99.5)
+    assert parse_description(desc, "policy pi1 description") == {
+        "name": "pi1", "role": "contingency", "checkpoint": "/m/pi1.safetensors",
+        "weights_sha256": "cd" * 32, "weights_bytes": 1234,
+        "metadata": {"name": "pi1", "nested": {"x": [1, 2]}}, "node": "/policy_pi1",
+        "instance": "0123abcd", "since_wall_s": 99.5}
+    # A checkpoint's metadata may hold NaN (an undefined selection metric): it goes through.
+    nan_meta = parse_description(description_msg(
+        "pi1", "contingency", "", "cd" * 32, 1, {"avg_metric": math.nan}, "", "", 0.0),
+        "policy pi1 description")["metadata"]
+    assert math.isnan(nan_meta["avg_metric"])
+    # Every shipped checkpoint's metadata can be described.
+    for meta_path in sorted((REPO / "models").glob("*.json")):
+        meta = json.loads(meta_path.read_text())
+        desc_meta = parse_description(description_msg(
+            meta["name"], meta["role"], "", meta["weights_sha256"], 1, meta, "", "", 0.0),
+            meta_path.name)["metadata"]
+        assert json.dumps(desc_meta) == json.dumps(meta), meta_path
+    for text, needle in (("{", "not valid JSON"), ("[1]", "a list"), ("", "not valid JSON"),
+                         ("[" * 100_000, "not valid JSON")):
+        desc.metadata_json = text
+        with pytest.raises(MessageError, match=needle):
+            parse_description(desc, "policy pi1 description")
 
 
 def test_command_weights_and_episode_events(sim: Simulator) -> None:
@@ -220,14 +300,19 @@ def test_command_weights_and_episode_events(sim: Simulator) -> None:
         parse_weights(weights_msg(blob, "cd" * 32), 100)
     with pytest.raises(MessageError):
         parse_weights(UInt8MultiArray(), 100)
-    event = parse_episode_event(String(data='{"event":"end","episode":2,"seed":1,'
-                                            '"outcome":"success","steps":9}'))
-    assert event["outcome"] == "success"
-    for text in ("[]", "{", '{"event":"start","episode":-1,"seed":0}',
-                 '{"event":"end","episode":1,"seed":0,"outcome":"crash"}',
-                 '{"event":"start","episode":true,"seed":0}'):
+    event = parse_episode_event(episode_end_msg(2, 1, "lockstep", 3_000_000_000, "success",
+                                                9, -0.9, 0, 1))
+    assert event == {"event": "end", "episode": 2, "seed": 1, "outcome": "success",
+                     "steps": 9, "score": -0.9, "late_commands": 0, "fallback_decisions": 1,
+                     "sim_time_s": 3.0}
+    start = episode_start_msg(4, 1, "realtime", 1_000_000_000)
+    assert (start.header.stamp.sec, start.header.frame_id) == (1, "map")
+    assert parse_episode_event(start) == {"event": "start", "episode": 4, "seed": 1,
+                                          "mode": "realtime", "sim_time_s": 1.0}
+    for bad in (EpisodeEvent(), EpisodeEvent(event="restart"),
+                EpisodeEvent(event="end", outcome="crash"), EpisodeEvent(event="end")):
         with pytest.raises(MessageError):
-            parse_episode_event(String(data=text))
+            parse_episode_event(bad)
 
 
 def test_odometry_and_markers_never_reveal_behaviour(sim: Simulator) -> None:
@@ -324,3 +409,19 @@ def test_node_scripts_and_launch_file_are_installable() -> None:
     for s in specs:
         assert (REPO / "scripts" / "nodes" / s.executable).exists()
     assert '"config", "stack.yaml"' in launch
+
+
+def test_runtime_docs_topic_table_names_the_types_the_code_uses() -> None:
+    from builders import runtime_topic_table
+
+    table = runtime_topic_table()
+    code = {**topics.TOPIC_TYPES, topics.SIM_START: "std_srvs/srv/Trigger",
+            **{f"/policy/<name>/{leaf}": t for leaf, t in topics.POLICY_TYPES.items()}}
+    assert {t: row["type"] for t, row in table.items()} == code
+    assert table[topics.DECISION]["publishers"] == ("planner_node",)
+    assert "planner_node" not in table[topics.GROUND_TRUTH]["subscribers"]
+    # Every contingency_msgs type of the table is one of the interface package's messages.
+    msgs = {p.stem for p in (REPO / "contingency_msgs" / "msg").glob("*.msg")}
+    for row in table.values():
+        package, _, name = str(row["type"]).partition("/msg/")
+        assert package != "contingency_msgs" or name in msgs, row

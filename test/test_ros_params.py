@@ -33,6 +33,7 @@ STARTUP_CASES: list[tuple[str, dict[str, object], str]] = [
     ("planner_node", {"action_deadline_s": -0.5}, "action_deadline_s"),
     ("planner_node", {"graph_poll_period_s": 0.0}, "graph_poll_period_s"),
     ("planner_node", {"seed": -1}, "seed"),
+    ("planner_node", {"policies": ["pi_star:optimal", "pi1:boss"]}, "role 'boss'"),
 ]
 
 
@@ -89,6 +90,7 @@ def running(tmp_path_factory: pytest.TempPathFactory, models: Path) -> Iterator[
     ("planner_node", {"seed": 5}, "read-only"),
     ("planner_node", {"action_deadline_s": -0.01}, "out of range"),
     ("planner_node", {"samples": 10}, "read-only"),
+    ("planner_node", {"policies": ["rogue:optimal"]}, "read-only"),
     ("policy_pi_star", {"role": "other"}, "read-only"),
     ("policy_pi_star", {"checkpoint": "/nonexistent/ckpt"}, "not found"),
 ])

@@ -12,7 +12,6 @@ SIGINT, then SIGKILL.
 
 from __future__ import annotations
 
-import json
 from collections import defaultdict
 from pathlib import Path
 from typing import Any
@@ -23,7 +22,7 @@ from contingency_ros.bag import naming
 from contingency_ros.bag.reader import iter_messages
 from contingency_ros.bag.replay import message_class
 from contingency_ros.ros import topics
-from contingency_ros.ros.convert import time_ns
+from contingency_ros.ros.convert import parse_episode_event, time_ns
 from contingency_ros.ros.testing import NodeSet, Probe, write_checkpoints
 from contingency_ros.ros.topics import Label
 
@@ -37,13 +36,11 @@ STAMPED = [topics.CLOCK, topics.EGO_ODOM, topics.MARKERS]     # no label: decisi
 
 
 def _label(topic: str, msg: Any) -> Label | None:
-    if topic in (topics.SCENE, topics.GROUND_TRUTH):
+    if topic in (topics.SCENE, topics.GROUND_TRUTH, topics.DECISION, *ACTIONS):
         return Label(int(msg.episode), int(msg.decision))
     if topic == topics.COMMAND:
         return Label.parse(msg.header.frame_id)
-    if topic == topics.DECISION:
-        return Label.parse(json.loads(msg.data)["label"])
-    if topic == topics.OBSERVATION or topic in ACTIONS:
+    if topic == topics.OBSERVATION:
         return Label.parse(msg.layout.dim[0].label)
     return None
 
@@ -108,7 +105,7 @@ def test_first_bag_holds_every_topic_from_decision_zero(tmp_path: Path) -> None:
             continue
         msg = deserialize_message(raw.data, message_class(raw.channel.type))
         if raw.topic == topics.EPISODE:
-            events.append(json.loads(msg.data))
+            events.append(parse_episode_event(msg))
         elif raw.topic in STAMPED:
             stamps[raw.topic].append(_stamp_ns(raw.topic, msg))
         else:

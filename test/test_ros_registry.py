@@ -12,6 +12,7 @@ from typing import Any
 import pytest
 
 from contingency_ros.ros.registry import (
+    DEFAULT_POLICIES,
     NO_DESCRIPTION,
     NOT_ALIVE,
     REFUSED,
@@ -19,8 +20,11 @@ from contingency_ros.ros.registry import (
     WAITING_FOR_WEIGHTS,
     DescriptionError,
     PolicyDescription,
+    PolicyList,
+    PolicyListError,
     PolicyRecord,
     PolicyRegistry,
+    PolicySpec,
     served_distrust,
 )
 
@@ -275,3 +279,125 @@ def test_registry_orders_reports_losses_and_lists() -> None:
                               "resets": 0, "advertised_wall_s": 12.5}
     reg.remove("zeta")
     assert "zeta" not in reg
+
+
+# ------------------------------------------------------------------ the list of allowed policies
+def test_policy_entries_parse() -> None:
+    assert PolicySpec.parse("pi_star:optimal") == PolicySpec("pi_star", "optimal", "")
+    assert PolicySpec.parse(" pi1 : contingency : ABCDEF01 ") == PolicySpec(
+        "pi1", "contingency", "abcdef01")
+    assert str(PolicySpec("pi1", "contingency", "abcdef01")) == "pi1:contingency:abcdef01"
+    listed = PolicyList.parse(DEFAULT_POLICIES)
+    assert listed.admits("pi_star") and listed.admits("pi1") and not listed.admits("rogue")
+    assert str(listed) == "pi_star:optimal, pi1:contingency"
+    assert PolicyList.parse(["pi1:other"], allow_unlisted=True).admits("rogue")
+
+
+@pytest.mark.parametrize(("entry", "needle"), [
+    ("pi_star", "not of the form"),
+    ("a:b:c:d", "not of the form"),
+    ("9lives:optimal", "does not match"),
+    ("pi1:boss", "role 'boss'"),
+    ("pi1:other:abc", "8 to 64 hex digits"),
+    ("pi1:other:" + "g" * 8, "8 to 64 hex digits"),
+])
+def test_bad_policy_entries_are_refused(entry: str, needle: str) -> None:
+    with pytest.raises(PolicyListError, match=needle):
+        PolicySpec.parse(entry)
+
+
+def test_a_policy_listed_twice_is_refused() -> None:
+    with pytest.raises(PolicyListError, match="listed twice"):
+        PolicyList.parse(["pi1:other", "pi1:contingency"])
+
+
+def test_unlisted_policies_are_not_admitted_and_reported_once_while_present() -> None:
+    reg = PolicyRegistry(LEASE_S, decode, PolicyList.parse(DEFAULT_POLICIES))
+    with pytest.raises(KeyError):
+        reg.add("rogue")
+    assert reg.note_unlisted(["rogue", "pi1"]) == ["rogue"]
+    assert reg.note_unlisted(["rogue"]) == []              # still there: not again
+    assert reg.note_unlisted(["zed", "rogue"]) == ["zed"]
+    assert reg.note_unlisted([]) == [] and reg.ignored == set()
+    assert reg.note_unlisted(["rogue"]) == ["rogue"]       # it came back
+    assert PolicyRegistry(LEASE_S, decode).note_unlisted(["rogue"]) == []   # no list: any
+
+
+def test_listed_policy_with_another_role_or_digest_is_refused_and_never_mirrored() -> None:
+    reg = PolicyRegistry(LEASE_S, decode, PolicyList.parse(
+        ["pi_star:optimal", "pi1:contingency:" + NEW[:8], "pi2:other"]))
+    impostor = reg.add("pi2")
+    impostor.on_publishers([b"gid"])
+    impostor.on_description(description(OLD, A, "pi2", "optimal"))   # claims pi* 's role
+    impostor.on_weights(weights_of(OLD), OLD)
+    assert impostor.state(0.0) == REFUSED and not impostor.mirror_due()
+    assert "lists it as 'other'" in str(impostor.reason) and impostor.mirror is None
+    wrong = reg.add("pi1")
+    wrong.on_publishers([b"gid"])
+    wrong.on_description(description(OLD, A, "pi1", "contingency"))
+    wrong.on_weights(weights_of(OLD), OLD)
+    assert wrong.state(0.0) == REFUSED and "listed digest" in str(wrong.reason)
+    assert not wrong.mirror_due()
+    # The listed weights arrive (a reload): accepted.
+    wrong.on_description(description(NEW, A, "pi1", "contingency"))
+    wrong.on_weights(weights_of(NEW), NEW)
+    assert wrong.mirror_due() and wrong.build_mirror(decode) == (True, NEW)
+    assert wrong.state(0.0) == USABLE and wrong.reason is None
+    # Weights arriving again do not lift a role refusal; a reset does not either (the next
+    # description is checked again).
+    impostor.on_weights(weights_of(OLD), OLD)
+    assert impostor.state(0.0) == REFUSED
+    impostor.reset("test")
+    impostor.on_description(description(OLD, A, "pi2", "optimal"))
+    assert impostor.state(0.0) == REFUSED
+    assert [r.name for r in reg.usable(0.0)] == ["pi1"]
+    listing = reg.listing(0.0)
+    assert {p["name"]: p["state"] for p in listing["policies"]} == {"pi1": USABLE,
+                                                                     "pi2": REFUSED}
+
+
+def test_escape_hatch_admits_unlisted_with_their_declared_role_but_checks_listed() -> None:
+    reg = PolicyRegistry(LEASE_S, decode, PolicyList.parse(["pi1:contingency"],
+                                                           allow_unlisted=True))
+    rogue = reg.add("rogue")
+    assert rogue.expected is None
+    rogue.on_publishers([b"gid"])
+    serve(rogue, OLD, A)
+    rogue.on_description(description(OLD, A, "rogue", "optimal"))
+    assert rogue.state(0.0) == USABLE and rogue.role == "optimal"
+    pi1 = reg.add("pi1")
+    pi1.on_publishers([b"gid"])
+    pi1.on_description(description(OLD, A, "pi1", "optimal"))
+    assert pi1.state(0.0) == REFUSED
+
+
+def test_the_stack_refuses_policy_sections_the_list_would_not_let_drive() -> None:
+    from contingency_ros.cli.stack import StackError, stack_nodes
+
+    def config(planner: dict[str, Any], role: str = "other") -> dict[str, dict[str, Any]]:
+        return {"/**": {}, "sim_node": {}, "planner_node": planner,
+                "policy_pi_star": {"policy_name": "pi_star", "role": "optimal",
+                                   "checkpoint": "models/pi_star"},
+                "policy_pi2": {"policy_name": "pi2", "role": role, "checkpoint": "models/x"}}
+
+    with pytest.raises(StackError, match="'pi2' is not in planner_node's policies"):
+        stack_nodes(config({}), record=False)          # the default list: pi_star, pi1
+    listed = {"policies": ["pi_star:optimal", "pi2:contingency"]}
+    with pytest.raises(StackError, match="lists it as 'contingency'"):
+        stack_nodes(config(listed), record=False)
+    assert len(stack_nodes(config(listed, "contingency"), record=False)) == 4
+    assert len(stack_nodes(config(listed, ""), record=False)) == 4     # the checkpoint's role
+    assert len(stack_nodes(config({"allow_unlisted_policies": True}), record=False)) == 4
+    with pytest.raises(StackError, match="role 'boss'"):
+        stack_nodes(config({"policies": ["pi2:boss"]}), record=False)
+
+
+def test_policy_lists_reach_the_command_line_as_yaml_sequences() -> None:
+    import yaml
+
+    from contingency_ros.ros.processes import ros_value
+
+    text = ros_value(["pi_star:optimal", "pi1:contingency:abcdef01"])
+    assert text == '["pi_star:optimal", "pi1:contingency:abcdef01"]'
+    assert yaml.safe_load(text) == ["pi_star:optimal", "pi1:contingency:abcdef01"]
+    assert ros_value([1, 2.5, True]) == "[1, 2.5, true]"

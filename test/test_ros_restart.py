@@ -80,7 +80,7 @@ def test_restarted_policy_never_drives_with_the_dead_process_weights(tmp_path: P
 
     try:
         nodes.start("sim_node", "sim_node", {"seed": 3, "command_timeout_s": 2.0})
-        nodes.start("planner_node", "planner_node")
+        nodes.start("planner_node", "planner_node", {"policies": ["pi:optimal"]})
         first = policy("policy_pi", "pi_old")
         assert probe.wait(lambda: m.usable_policies() == ["pi"] and m.decision_count > 50,
                           90.0, check), nodes.logs()

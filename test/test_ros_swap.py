@@ -93,7 +93,8 @@ def stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
     try:
         nodes.start("sim_node", "sim_node", {"mode": "realtime", "realtime_rate_hz": 10.0,
                                              "command_timeout_s": 0.5, "seed": 7})
-        nodes.start("planner_node", "planner_node")
+        nodes.start("planner_node", "planner_node", {
+            "policies": ["pi_star:optimal", "pi1:contingency", "third:other"]})
         s.start_policy("policy_pi_star", "pi_star", "pi_star", "optimal")
         s.start_policy("policy_pi1", "pi1", "pi1_rbinit", "contingency")
         s.wait_usable(["pi_star", "pi1"])

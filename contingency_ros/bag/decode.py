@@ -3,6 +3,8 @@ that reading a bag needs neither rclpy nor the message packages."""
 
 from __future__ import annotations
 
+import contextlib
+import io
 from typing import Any
 
 from mcap.records import Schema
@@ -35,12 +37,16 @@ class Decoders:
             raise BagError(f"{ch.topic}: cannot decode encoding {ch.message_encoding!r} with "
                            f"schema encoding {ch.schema_encoding!r} (need cdr / ros2msg)")
         try:
-            decoder = self._factory.decoder_for("cdr", self._schema(ch))
+            # The schema parser prints its own complaint about a bad line to stderr before
+            # raising: the error below says it, once.
+            with contextlib.redirect_stderr(io.StringIO()):
+                decoder = self._factory.decoder_for("cdr", self._schema(ch))
             if decoder is None:
                 raise BagError(f"{ch.topic}: no decoder for {ch.type}")
             return decoder(msg.data)
         except BagError:
             raise
         except Exception as exc:     # a bad schema text or bytes: say which topic, not where
+            text = " ".join(str(exc).split())
             raise BagError(f"{ch.topic}: message of {ch.type} at log time {msg.log_time_ns} "
-                           f"does not decode ({type(exc).__name__}: {exc})") from None
+                           f"does not decode ({type(exc).__name__}: {text[:300]})") from None

@@ -7,9 +7,11 @@ per policy). ``summary`` prints it; ``plot`` draws it.
 Targets are identified by their track id (``PerceivedTarget.id``, ``TargetTruth.id``, the
 planner's ``"target_ids"``): every per-target tuple of an episode is in the order of
 ``EpisodeTrace.target_ids`` (the sorted ids; the stack's ids are 0..N-1, so position = id),
-NaN where a target was not perceived or not tracked at that decision. Older bags (scenes as
-``sensor_msgs/JointState`` with the label in ``header.frame_id``, μ in the start event, a
-belief without ``"target_ids"``) read too, targets by position.
+NaN where a target was not perceived or not tracked at that decision. The events and decisions
+are contingency_msgs/EpisodeEvent and PlannerDecision; older bags (events and decisions as JSON
+in ``std_msgs/String``, scenes as ``sensor_msgs/JointState`` with the label in
+``header.frame_id``, μ in the start event, a belief without ``"target_ids"``) read too, targets
+by position.
 
 Topic names and message layouts are the stack's (docs/runtime.md); they are repeated here
 because this library never imports the ROS glue (a test checks they agree).
@@ -27,7 +29,7 @@ from typing import Any
 from .decode import Decoders
 from .errors import BagError
 from .labels import parse_label
-from .reader import inspect, iter_messages
+from .reader import ReadReport, inspect, iter_messages
 
 EPISODE_TOPIC = "/sim/episode"
 SCENE_TOPIC = "/sim/scene"
@@ -167,6 +169,44 @@ def _stamp_s(msg: Any) -> float:
     return float(msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9)
 
 
+def _event(msg: Any) -> dict[str, Any] | None:
+    """A /sim/episode message (contingency_msgs/EpisodeEvent, or JSON in a String) as the dict
+    of its fields: ``event``, ``episode``, ``seed``, ``sim_time_s``, and ``mode`` (start) or
+    ``outcome``, ``steps``, ``score``, ``late_commands``, ``fallback_decisions`` (end)."""
+    if hasattr(msg, "data"):
+        return _json(msg)
+    try:
+        ev: dict[str, Any] = {"event": str(msg.event), "episode": int(msg.episode),
+                              "seed": int(msg.seed), "sim_time_s": float(msg.sim_time_s)}
+        if ev["event"] == "start":
+            ev["mode"] = str(msg.mode)
+        else:
+            ev.update(outcome=str(msg.outcome), steps=int(msg.steps), score=float(msg.score),
+                      late_commands=int(msg.late_commands),
+                      fallback_decisions=int(msg.fallback_decisions))
+    except (AttributeError, TypeError, ValueError):
+        return None
+    return ev
+
+
+def _decision_fields(msg: Any) -> dict[str, Any] | None:
+    """The fields ``_decision`` reads of a /planner/decision message (contingency_msgs/
+    PlannerDecision, or JSON in a String), under the JSON's names."""
+    if hasattr(msg, "data"):
+        return _json(msg)
+    try:
+        return {"label": f"e{int(msg.episode)}/d{int(msg.decision)}", "stamp_s": _stamp_s(msg),
+                "chosen": str(msg.chosen), "source": str(msg.source),
+                "policies": [{"name": str(p.name), "collision_rate": float(p.collision_rate)}
+                             for p in msg.policies],
+                "compute_time_ms": float(msg.compute_time_ms),
+                "accel_mps2": float(msg.accel_mps2),
+                "belief": [float(t.p_aggressive) for t in msg.targets],
+                "target_ids": [int(t.id) for t in msg.targets]}
+    except (AttributeError, TypeError, ValueError):
+        return None
+
+
 @dataclass
 class _Raw:
     """An episode's per-target data before its target ids are all known: by id."""
@@ -255,13 +295,14 @@ def _finish(tr: EpisodeTrace, raw: _Raw) -> None:
 
 
 def load_episodes(paths: Sequence[str | Path], *, allow_truncated: bool = False,
-                  ) -> list[EpisodeTrace]:
+                  reports: list[ReadReport] | None = None) -> list[EpisodeTrace]:
     """Every episode found in the files, merged across files, by episode index.
 
     A ground truth goes to the episode its ``episode`` field names, and only to an episode
     with other messages in the files: the latched ``/sim/ground_truth`` a file may hold from
     the episode before it (a recorder's repeat, or a late joiner's history) neither makes an
-    episode of its own nor stands for the next one's truth."""
+    episode of its own nor stands for the next one's truth. With ``reports``, what reading
+    each file left out (``allow_truncated``) is appended to it, a ``ReadReport`` per file."""
     episodes: dict[int, EpisodeTrace] = {}
     raws: dict[int, _Raw] = {}
     truths: dict[int, list[GroundTruthSample]] = {}
@@ -278,10 +319,13 @@ def load_episodes(paths: Sequence[str | Path], *, allow_truncated: bool = False,
         if not present:
             continue
         decoders = Decoders()
-        for raw in iter_messages(path, present, allow_truncated=allow_truncated):
+        report = ReadReport(path)
+        if reports is not None:
+            reports.append(report)
+        for raw in iter_messages(path, present, allow_truncated=allow_truncated, report=report):
             msg = decoders.decode(raw)
             if raw.topic == EPISODE_TOPIC:
-                ev = _json(msg)
+                ev = _event(msg)
                 if ev is None or not isinstance(ev.get("episode"), int):
                     continue
                 tr, _ = trace(int(ev["episode"]), path)
@@ -298,7 +342,7 @@ def load_episodes(paths: Sequence[str | Path], *, allow_truncated: bool = False,
                 if gt is not None:
                     truths.setdefault(gt[0], []).append(gt[1])
             elif raw.topic == DECISION_TOPIC:
-                d = _json(msg)
+                d = _decision_fields(msg)
                 rec = _decision(d) if d is not None else None
                 if rec is not None:
                     trace(rec[0], path)[1].decisions.append((rec[1], rec[2]))
@@ -366,8 +410,8 @@ def format_summary(tr: EpisodeTrace, decisions: bool = True) -> list[str]:
 
 
 def episodes_or_error(paths: Sequence[Path], allow_truncated: bool = False,
-                      ) -> list[EpisodeTrace]:
-    eps = load_episodes(paths, allow_truncated=allow_truncated)
+                      reports: list[ReadReport] | None = None) -> list[EpisodeTrace]:
+    eps = load_episodes(paths, allow_truncated=allow_truncated, reports=reports)
     if not eps:
         where = paths[0] if len(paths) == 1 else f"{len(paths)} files"
         raise BagError(f"{where}: no episodes (no {EPISODE_TOPIC}, {SCENE_TOPIC} or "

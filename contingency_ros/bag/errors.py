@@ -13,7 +13,25 @@ class NotMcapError(BagError):
 
 class TruncatedBagError(BagError):
     """The file starts like an MCAP but its writer never finished it (no summary, no footer,
-    no end magic): typically a recorder killed mid-write. ``recover`` can rewrite it."""
+    no end magic): typically a recorder killed mid-write. ``recover`` can rewrite it;
+    ``readable_messages`` is how many of its messages are in complete chunks, ``cut_in_chunk``
+    whether it ends inside a chunk (whose first records may still decode)."""
+
+    def __init__(self, message: str, readable_messages: int = 0,
+                 cut_in_chunk: bool = False) -> None:
+        super().__init__(message)
+        self.readable_messages = readable_messages
+        self.cut_in_chunk = cut_in_chunk
+
+
+class DamagedBagError(BagError):
+    """A chunk of the file does not decode (it fails to decompress, its CRC does not match,
+    its records do not parse): the bytes were changed after writing. ``offset`` is the byte
+    where the chunk's record starts."""
+
+    def __init__(self, message: str, offset: int) -> None:
+        super().__init__(message)
+        self.offset = offset
 
 
 class DefinitionNotFoundError(BagError):

@@ -2,13 +2,14 @@
 decoding it: the stack labels every per-decision message ``e<episode>/d<decision>``.
 
 * a message whose first field is a ``std_msgs/Header`` followed by ``uint32 episode`` and
-  ``uint32 decision`` (contingency_msgs/PerceivedScene, GroundTruth): those two fields, right
-  after ``header.frame_id`` (at the next multiple of 4 from the start of the CDR body);
+  ``uint32 decision`` (contingency_msgs/PerceivedScene, GroundTruth, PolicyAction,
+  PlannerDecision): those two fields, right after ``header.frame_id`` (at the next multiple of
+  4 from the start of the CDR body); with ``uint32 episode`` only (EpisodeEvent): the episode;
 * another message whose first field is a ``std_msgs/Header`` (AccelStamped, JointState...): the
   label is ``header.frame_id``, at byte 12 (after the 4-byte encapsulation and the stamp);
 * a ``std_msgs/*MultiArray`` (observation, action): the label of ``layout.dim[0]``, at byte 8;
-* a ``std_msgs/String`` holding JSON (``/sim/episode``, ``/planner/decision``): its
-  ``"label"`` or ``"episode"`` field.
+* a ``std_msgs/String`` holding JSON (``/sim/episode``, ``/planner/decision`` in older bags):
+  its ``"label"`` or ``"episode"`` field.
 
 The recorder uses this to put a message that arrives after its episode's end event (another
 process's last decision) into that episode's file; anything else goes by arrival.

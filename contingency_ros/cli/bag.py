@@ -9,14 +9,18 @@
   recover BROKEN OUT           rewrite a file whose writer was killed into a valid one
   replay PATH [--rate X]       republish the messages (with /clock), like `ros2 bag play`
 
-PATH is an .mcap file or a folder of them. A missing, empty, non-MCAP or unfinished file gives
-a one-line error and exit status 1 (`info` says what is wrong with an unfinished one and how
-many messages `recover` would get back); a bad command line exits 2.
+PATH is an .mcap file or a folder of them. A missing, empty, non-MCAP or unfinished file, or
+one with a damaged chunk (it does not decompress or fails its CRC), gives a one-line error
+naming the file (and the chunk's byte offset) and exit status 1 (`info` says what is wrong with
+an unfinished one and how many messages `recover` would get back); a bad command line exits 2.
+With --allow-truncated, echo, summary and plot read what is readable, skip damaged chunks and
+say on stderr what they left out.
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import math
 import os
@@ -29,13 +33,38 @@ from typing import TYPE_CHECKING
 
 from mcap.exceptions import McapError
 
-from ..bag.errors import BagError
-from ..bag.reader import FileInfo, bag_files, inspect, iter_messages, require_complete
+from ..bag.errors import BagError, DamagedBagError, TruncatedBagError
+from ..bag.reader import (
+    FileInfo,
+    ReadReport,
+    bag_files,
+    inspect,
+    iter_messages,
+    require_complete,
+)
 
 if TYPE_CHECKING:
     from ..bag.episode import EpisodeTrace
 
 PROG = "contingency-bag"
+
+
+def _hint_allow_truncated(exc: BagError) -> BagError:
+    """``exc`` with what --allow-truncated would do, where it would read something."""
+    if isinstance(exc, DamagedBagError):
+        return BagError(f"{exc}; --allow-truncated skips the damaged chunk(s) and reads the rest")
+    if isinstance(exc, TruncatedBagError) and exc.readable_messages:
+        return BagError(f"{exc}, or --allow-truncated reads them here")
+    if isinstance(exc, TruncatedBagError) and exc.cut_in_chunk:
+        return BagError(f"{exc}: --allow-truncated decodes what it can of the chunk it is cut "
+                        "in")
+    return exc
+
+
+def _warn(reports: Iterable[ReadReport]) -> None:
+    for report in reports:
+        for line in report.warnings():
+            print(f"{PROG}: warning: {line}", file=sys.stderr)
 
 
 def _files(paths: Sequence[str]) -> list[Path]:
@@ -77,14 +106,22 @@ def cmd_echo(args: argparse.Namespace) -> int:
     for path in _files(args.path):
         decoders = Decoders()
         t0 = inspect(path).start_ns
-        for raw in iter_messages(path, [args.topic], allow_truncated=args.allow_truncated):
-            if args.limit and shown >= args.limit:
-                return 0
-            msg = decoders.decode(raw)
-            print(message_header(raw.topic, raw.channel.type, raw.log_time_ns, t0))
-            print("\n".join(format_value(msg, max_items=args.max_items)))
-            print("---")
-            shown += 1
+        report = ReadReport(path)
+        try:
+            for raw in iter_messages(path, [args.topic], allow_truncated=args.allow_truncated,
+                                     report=report):
+                if args.limit and shown >= args.limit:
+                    return 0
+                msg = decoders.decode(raw)
+                print(message_header(raw.topic, raw.channel.type, raw.log_time_ns, t0))
+                print("\n".join(format_value(msg, max_items=args.max_items)))
+                print("---")
+                shown += 1
+        except (DamagedBagError, TruncatedBagError) as exc:
+            sys.stdout.flush()
+            raise _hint_allow_truncated(exc) from None
+        sys.stdout.flush()
+        _warn([report])
     return 0
 
 
@@ -92,10 +129,15 @@ def _select(args: argparse.Namespace) -> list[EpisodeTrace]:
     from ..bag.episode import episodes_or_error
 
     files = _files(args.path)
-    for f in files:
-        if not args.allow_truncated:
-            require_complete(inspect(f))
-    eps = episodes_or_error(files, allow_truncated=args.allow_truncated)
+    reports: list[ReadReport] = []
+    try:
+        for f in files:
+            if not args.allow_truncated:
+                require_complete(inspect(f))
+        eps = episodes_or_error(files, allow_truncated=args.allow_truncated, reports=reports)
+    except (DamagedBagError, TruncatedBagError) as exc:
+        raise _hint_allow_truncated(exc) from None
+    _warn(reports)
     if args.episode is not None:
         eps = [e for e in eps if e.episode == args.episode]
         if not eps:
@@ -130,6 +172,9 @@ def cmd_summary(args: argparse.Namespace) -> int:
 def cmd_plot(args: argparse.Namespace) -> int:
     from ..bag.plot import plot_episode
 
+    if importlib.util.find_spec("matplotlib") is None:
+        raise BagError("plot needs matplotlib, which the runtime install leaves out: pip "
+                       "install 'contingency_ros[plot]' (or matplotlib)")
     eps = _select(args)
     out = Path(args.output)
     if len(eps) == 1:

@@ -70,9 +70,35 @@ def read_config(path: Path) -> dict[str, dict[str, Any]]:
     return out
 
 
+def check_policy_list(policies: Sequence[dict[str, Any]], planner: dict[str, Any]) -> None:
+    """Raise StackError if a policy node to be started (its parameters) could not drive: its
+    name or role is not in the planner's ``policies`` parameter (unless the planner's
+    ``allow_unlisted_policies`` is set)."""
+    from ..ros.registry import DEFAULT_POLICIES, PolicyList, PolicyListError
+
+    entries = planner.get("policies", list(DEFAULT_POLICIES))
+    try:
+        listed = PolicyList.parse([str(e) for e in entries] if isinstance(entries, list)
+                                  else [str(entries)],
+                                  bool(planner.get("allow_unlisted_policies", False)))
+    except PolicyListError as exc:
+        raise StackError(f"planner_node parameter 'policies': {exc}") from None
+    for params in policies:
+        name, role = str(params.get("policy_name", "")), str(params.get("role", "") or "")
+        spec = listed.spec(name)
+        if spec is None and not listed.allow_unlisted:
+            raise StackError(f"policy {name!r} is not in planner_node's policies parameter "
+                             f"({listed}): the planner would ignore it. Add "
+                             f"'{name}:{role or '<role>'}' to it")
+        if spec is not None and role and role != spec.role:
+            raise StackError(f"policy {name!r} has role {role!r}, but planner_node's policies "
+                             f"parameter lists it as {spec.role!r}: the planner would refuse it")
+
+
 def stack_nodes(config: dict[str, dict[str, Any]], record: bool) -> list[NodeSpec]:
     """The processes to start: sim, every section with a ``checkpoint`` (a policy node), the
-    planner, and the recorder when recording."""
+    planner, and the recorder when recording. Every policy must be one the planner's
+    ``policies`` parameter lists (``check_policy_list``)."""
     specs = [NodeSpec("sim_node", "sim_node", config.get("sim_node", {}))]
     for name, params in config.items():
         if name != "/**" and "checkpoint" in params:
@@ -82,6 +108,8 @@ def stack_nodes(config: dict[str, dict[str, Any]], record: bool) -> list[NodeSpe
     if len(specs) == 1:
         raise StackError("the parameter file has no policy section (one with 'checkpoint')")
     specs.append(NodeSpec("planner_node", "planner_node", config.get("planner_node", {})))
+    check_policy_list([s.params for s in specs if s.executable == "policy_node"],
+                      specs[-1].params)
     if record:
         specs.append(NodeSpec("recorder_node", "recorder_node", config.get("recorder_node", {})))
     return specs
@@ -112,7 +140,10 @@ def _format_episode(rec: EpisodeRecord) -> str:
             f"({', '.join(f'{k} {n}' for k, n in sorted(rec.sources.items()))})")
 
 
-def summarise(records: Sequence[EpisodeRecord], wall_s: float) -> dict[str, Any]:
+def summarise(records: Sequence[EpisodeRecord], wall_s: float,
+              exceptions: dict[str, int] | None = None) -> dict[str, Any]:
+    """The run's summary; ``exceptions``: the nodes' unexpected callback exceptions
+    (``StackMonitor.exception_counts``), reported as ``callback_exceptions``."""
     ended = [r for r in records if r.end is not None]
     outcomes = [str(r.end["outcome"]) for r in ended if r.end is not None]
     wins = [float(r.end["score"]) for r in ended if r.end is not None
@@ -129,6 +160,7 @@ def summarise(records: Sequence[EpisodeRecord], wall_s: float) -> dict[str, Any]
                                   for r in ended),
         "decisions": decisions, "wall_s": round(wall_s, 3),
         "decisions_per_s": round(decisions / wall_s, 1) if wall_s > 0 else None,
+        "callback_exceptions": dict(sorted((exceptions or {}).items())),
     }
 
 
@@ -142,6 +174,9 @@ def _print_summary(s: dict[str, Any]) -> None:
     print(f"policy switches {s['policy_switches']}, late commands {s['late_commands']}, "
           f"fallback decisions {s['fallback_decisions']}; {s['decisions']} decisions in "
           f"{s['wall_s']:.1f} s ({fmt(s['decisions_per_s'], '.1f')}/s)")
+    failed = s.get("callback_exceptions") or {}
+    print(f"unexpected exceptions in node callbacks: {sum(failed.values())}"
+          + (f" ({', '.join(f'{k} {n}' for k, n in failed.items())})" if failed else ""))
 
 
 class Stack:
@@ -162,6 +197,9 @@ class Stack:
             self.record = False
         self.specs = stack_nodes(config, self.record)
         overrides = parse_set(args.set)
+        check_policy_list([{**spec.params, **overrides.get(spec.name, {})} for spec in self.specs
+                           if spec.executable == "policy_node"],
+                          {**config.get("planner_node", {}), **overrides.get("planner_node", {})})
         # The launcher starts the episodes itself (/sim/start) once every policy it started is
         # usable; the sim's own rules say the same, should autostart be set back on, and with
         # a recorder the sim holds the start until the recorder subscribes to every topic.
@@ -417,8 +455,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     if killed:
         print(f"contingency-stack: nodes that did not stop cleanly: "
               f"{', '.join(f'{n} ({codes[n]})' for n in killed)}", file=sys.stderr)
-    summary = summarise(records, wall)
+    summary = summarise(records, wall, stack.monitor.exception_counts()
+                        if stack.monitor is not None else None)
     _print_summary(summary)
+    if summary["callback_exceptions"] and code == 0:
+        # A bug in a node is a failed run, even if every episode ended (no silent failures).
+        print(f"contingency-stack: unexpected exceptions in node callbacks (see the node logs "
+              f"in {args.log_dir}):\n{stack.monitor.exception_report() if stack.monitor else ''}",
+              file=sys.stderr)
+        code = 1
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps({

@@ -10,6 +10,7 @@ from __future__ import annotations
 import array
 import json
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -19,11 +20,23 @@ from geometry_msgs.msg import AccelStamped, Point
 from nav_msgs.msg import Odometry
 from numpy.typing import NDArray
 from rosgraph_msgs.msg import Clock
-from std_msgs.msg import ColorRGBA, Float32MultiArray, MultiArrayDimension, String, UInt8MultiArray
+from std_msgs.msg import ColorRGBA, Float32MultiArray, MultiArrayDimension, UInt8MultiArray
 from visualization_msgs.msg import Marker, MarkerArray
 
-from contingency_msgs.msg import GroundTruth, PerceivedTarget, TargetTruth
+from contingency_msgs.msg import (
+    EpisodeEvent,
+    GroundTruth,
+    PerceivedTarget,
+    PlannerDecision,
+    PlannerPolicies,
+    PolicyAction,
+    PolicyEstimate,
+    PolicyStatus,
+    TargetBelief,
+    TargetTruth,
+)
 from contingency_msgs.msg import PerceivedScene as PerceivedSceneMsg
+from contingency_msgs.msg import PolicyDescription as PolicyDescriptionMsg
 
 from ..geometry import EgoPath
 from ..perception import PerceivedScene, PerceptionError
@@ -33,7 +46,7 @@ from .topics import EGO_FRAME, MAP_FRAME, Label, LabelError
 
 NS_PER_S = 1_000_000_000
 DIGEST_PREFIX = "sha256:"
-INSTANCE_PREFIX = "instance:"
+NAN = float("nan")
 
 
 class MessageError(ValueError):
@@ -187,47 +200,41 @@ class ServedAction:
 
 
 def action_msg(label: Label, action: int, q_values: NDArray[np.float32],
-               digest: str, instance: str = "") -> Float32MultiArray:
-    """[action_index, q_0..q_{A-1}] as a 1 x (1 + A) array: dim[0].label is the decision label,
-    dim[1].label ``sha256:<digest>`` the weights that computed it and, when given, a third
-    dimension of size 1 (the layout stays 1 x (1 + A) x 1) labels ``instance:<id>`` the
-    process that served it."""
-    msg = Float32MultiArray()
-    width = 1 + int(q_values.size)
-    msg.layout.dim = [MultiArrayDimension(label=str(label), size=1, stride=width),
-                      MultiArrayDimension(label=DIGEST_PREFIX + digest, size=width, stride=width)]
-    if instance:
-        msg.layout.dim.append(MultiArrayDimension(label=INSTANCE_PREFIX + instance, size=1,
-                                                  stride=1))
-    row = np.empty(width, dtype=np.float32)
-    row[0] = action
-    row[1:] = q_values.reshape(-1)
-    msg.data = _f32(row)
+               digest: str, instance: str = "", accel_mps2: float = 0.0,
+               stamp_ns: int = 0) -> PolicyAction:
+    """contingency_msgs/PolicyAction: the Q-values, the greedy ``action`` (index, and its
+    acceleration), the decision it answers (``label``, also ``header.frame_id``), the weights
+    ``digest`` that computed it and the serving process's ``instance``."""
+    msg = PolicyAction()
+    msg.header.stamp = time_msg(stamp_ns)
+    msg.header.frame_id = str(label)
+    msg.episode = label.episode
+    msg.decision = label.decision
+    msg.action = action
+    msg.accel_mps2 = float(accel_mps2)
+    msg.q_values = _f32(q_values.reshape(-1))
+    msg.weights_sha256 = digest
+    msg.instance = instance
     return msg
 
 
-def parse_action(msg: Float32MultiArray, n_actions: int) -> ServedAction:
-    if not msg.layout.dim:
-        raise MessageError("action: layout.dim is empty (no label)")
-    label = _label(msg.layout.dim[0].label, "action layout.dim[0].label")
-    if len(msg.data) != 1 + n_actions:
-        raise MessageError(f"action {label}: {len(msg.data)} values, expected 1 + {n_actions}")
-    row = np.frombuffer(msg.data, dtype=np.float32)
-    if not np.isfinite(row).all():
-        raise MessageError(f"action {label}: holds NaN or inf")
-    a = float(row[0])
-    if a != int(a) or not 0 <= int(a) < n_actions:
+def parse_action(msg: PolicyAction, n_actions: int) -> ServedAction:
+    label = Label(int(msg.episode), int(msg.decision))
+    if len(msg.q_values) != n_actions:
+        raise MessageError(f"action {label}: {len(msg.q_values)} Q-values, expected {n_actions}")
+    q = np.frombuffer(msg.q_values, dtype=np.float32)
+    if not np.isfinite(q).all():
+        raise MessageError(f"action {label}: Q-values hold NaN or inf")
+    a = int(msg.action)
+    if not 0 <= a < n_actions:
         raise MessageError(f"action {label}: action index {a} is not one of 0..{n_actions - 1}")
-    digest = instance = None
-    if len(msg.layout.dim) > 1 and msg.layout.dim[1].label.startswith(DIGEST_PREFIX):
-        digest = msg.layout.dim[1].label[len(DIGEST_PREFIX):]
-    if len(msg.layout.dim) > 2 and msg.layout.dim[2].label.startswith(INSTANCE_PREFIX):
-        instance = msg.layout.dim[2].label[len(INSTANCE_PREFIX):]
-        if not valid_instance(instance):
-            shown = instance if len(instance) <= 40 else instance[:40] + "..."
-            raise MessageError(f"action {label}: instance {shown!r} does not match "
-                               f"{INSTANCE_PATTERN}")
-    return ServedAction(label, int(a), row[1:].copy(), digest, instance)
+    digest = str(msg.weights_sha256) or None
+    instance = str(msg.instance) or None
+    if instance is not None and not valid_instance(instance):
+        shown = instance if len(instance) <= 40 else instance[:40] + "..."
+        raise MessageError(f"action {label}: instance {shown!r} does not match "
+                           f"{INSTANCE_PATTERN}")
+    return ServedAction(label, a, q.copy(), digest, instance)
 
 
 # ------------------------------------------------------------------------------- command
@@ -276,41 +283,209 @@ def parse_weights(msg: UInt8MultiArray, max_bytes: int) -> tuple[bytes, str | No
     return bytes(msg.data), claimed
 
 
-# ---------------------------------------------------------------------------------- JSON
-def json_msg(payload: dict[str, Any]) -> String:
-    return String(data=json.dumps(payload, separators=(",", ":"), allow_nan=False))
+# ----------------------------------------------------------------------- description
+def description_msg(name: str, role: str, checkpoint: str, digest: str, weights_bytes: int,
+                    metadata: Mapping[str, Any], node: str, instance: str,
+                    since_wall_s: float) -> PolicyDescriptionMsg:
+    """contingency_msgs/PolicyDescription; ``metadata`` (the checkpoint's) goes as JSON, with
+    NaN and Infinity as Python writes them: a checkpoint's own .json may hold them (an
+    undefined selection metric), and ``json.loads`` reads them back."""
+    return PolicyDescriptionMsg(
+        name=name, role=role, checkpoint=checkpoint, weights_sha256=digest,
+        weights_bytes=weights_bytes,
+        metadata_json=json.dumps(metadata, separators=(",", ":")),
+        node=node, instance=instance, since_wall_s=float(since_wall_s))
 
 
-def parse_json(msg: String, what: str, max_bytes: int = 1 << 20) -> dict[str, Any]:
-    if len(msg.data) > max_bytes:
-        raise MessageError(f"{what}: {len(msg.data)} characters, more than {max_bytes}")
+def parse_description(msg: PolicyDescriptionMsg, what: str,
+                      max_bytes: int = 1 << 20) -> dict[str, Any]:
+    """The description's fields as a dict (``metadata`` decoded from ``metadata_json``; an
+    empty ``instance`` is None, a non-finite ``since_wall_s`` None), for
+    ``registry.PolicyDescription.parse`` to validate."""
+    text = str(msg.metadata_json)
+    if len(text) > max_bytes:
+        raise MessageError(f"{what}: metadata_json has {len(text)} characters, more than "
+                           f"{max_bytes}")
     try:
-        value = json.loads(msg.data)
+        metadata = json.loads(text)
     except (json.JSONDecodeError, RecursionError) as exc:
-        raise MessageError(f"{what}: not valid JSON ({exc})") from None
-    if not isinstance(value, dict):
-        raise MessageError(f"{what}: JSON is a {type(value).__name__}, expected an object")
-    return value
+        raise MessageError(f"{what}: metadata_json is not valid JSON ({exc})") from None
+    if not isinstance(metadata, dict):
+        raise MessageError(f"{what}: metadata_json is a {type(metadata).__name__}, expected "
+                           "an object")
+    since = float(msg.since_wall_s)
+    return {"name": str(msg.name), "role": str(msg.role), "checkpoint": str(msg.checkpoint),
+            "weights_sha256": str(msg.weights_sha256), "weights_bytes": int(msg.weights_bytes),
+            "metadata": metadata, "node": str(msg.node), "instance": str(msg.instance) or None,
+            "since_wall_s": since if math.isfinite(since) else None}
 
 
-EPISODE_OUTCOMES = ("success", "collision", "timeout")
+# -------------------------------------------------------------------------- decision
+def _opt_str(value: Any) -> str:
+    return "" if value is None else str(value)
 
 
-def parse_episode_event(msg: String) -> dict[str, Any]:
-    """A /sim/episode event with the fields every consumer relies on checked."""
-    event = parse_json(msg, "episode event")
-    kind = event.get("event")
-    if kind not in ("start", "end"):
-        raise MessageError(f"episode event: 'event' is {kind!r}, expected 'start' or 'end'")
-    for key in ("episode", "seed"):
-        v = event.get(key)
-        if not isinstance(v, int) or isinstance(v, bool):
-            raise MessageError(f"episode event: '{key}' is {v!r}, expected an integer")
-    if event["episode"] < 0:
-        raise MessageError(f"episode event: 'episode' is {event['episode']}, must be >= 0")
-    if kind == "end" and event.get("outcome") not in EPISODE_OUTCOMES:
-        raise MessageError(f"episode event: outcome {event.get('outcome')!r} is not one of "
-                           f"{EPISODE_OUTCOMES}")
+def _opt_float(value: Any) -> float:
+    return NAN if value is None else float(value)
+
+
+def decision_msg(payload: Mapping[str, Any], stamp_ns: int,
+                 decision_dt_s: float) -> PlannerDecision:
+    """contingency_msgs/PlannerDecision from the planner's decision (the dict
+    ``parse_decision`` returns, without ``label`` and ``stamp_s``: those are the header);
+    ``decision_dt_s`` converts each policy's ``clear_decisions`` to ``clear_time_s``."""
+    msg = PlannerDecision()
+    label = Label(int(payload["episode"]), int(payload["decision"]))
+    msg.header.stamp = time_msg(stamp_ns)
+    msg.header.frame_id = str(label)
+    msg.episode, msg.decision = label.episode, label.decision
+    msg.planner_seed = int(payload["planner_seed"])
+    msg.policies = [
+        PolicyEstimate(name=p["name"], role=p["role"], weights_sha256=_opt_str(
+            p["weights_sha256"]), instance=_opt_str(p.get("instance")),
+            collision_rate=float(p["collision_rate"]),
+            clear_decisions=float(p["clear_decisions"]),
+            clear_time_s=float(p["clear_decisions"]) * decision_dt_s)
+        for p in payload["policies"]]
+    msg.chosen = str(payload["chosen"])
+    msg.source = str(payload["source"])
+    msg.reason = _opt_str(payload.get("reason"))
+    msg.action = int(payload["action"])
+    msg.accel_mps2 = float(payload["accel_mps2"])
+    served = payload.get("served_action")
+    msg.served_action = -1 if served is None else int(served)
+    msg.targets = [TargetBelief(id=int(i), p_aggressive=float(p))
+                   for i, p in zip(payload["target_ids"], payload["belief"], strict=True)]
+    msg.configurations = int(payload["configurations"])
+    msg.enumerated = bool(payload["enumerated"])
+    msg.rollout_decisions = int(payload["rollout_decisions"])
+    msg.compute_time_ms = float(payload["compute_time_ms"])
+    msg.act_ms = float(payload["act_ms"])
+    msg.latency_ms = float(payload["latency_ms"])
+    consistent = payload.get("observation_consistent")
+    msg.observation_checked = consistent is not None
+    msg.observation_consistent = bool(consistent)
+    msg.fallback_collision_rate = _opt_float(payload.get("fallback_collision_rate"))
+    return msg
+
+
+def parse_decision(msg: PlannerDecision) -> dict[str, Any]:
+    """A /planner/decision as the dict of its fields: ``label`` (``e<k>/d<j>``) and ``stamp_s``
+    from the header, ``served_action`` and ``observation_consistent`` None when there was none,
+    ``reason`` only when given and ``fallback_collision_rate`` only for the fallback; the
+    belief as ``target_ids`` and ``belief`` (p(aggressive) of each)."""
+    label = Label(int(msg.episode), int(msg.decision))
+    d: dict[str, Any] = {
+        "label": str(label), "episode": label.episode, "decision": label.decision,
+        "planner_seed": int(msg.planner_seed), "stamp_s": time_ns(msg.header.stamp) / NS_PER_S,
+        "policies": [{"name": str(p.name), "role": str(p.role),
+                      "weights_sha256": str(p.weights_sha256),
+                      "instance": str(p.instance) or None,
+                      "collision_rate": float(p.collision_rate),
+                      "clear_decisions": float(p.clear_decisions),
+                      "clear_time_s": float(p.clear_time_s)} for p in msg.policies],
+        "chosen": str(msg.chosen), "source": str(msg.source), "action": int(msg.action),
+        "accel_mps2": float(msg.accel_mps2),
+        "served_action": int(msg.served_action) if msg.served_action >= 0 else None,
+        "belief": [float(t.p_aggressive) for t in msg.targets],
+        "target_ids": [int(t.id) for t in msg.targets],
+        "configurations": int(msg.configurations), "enumerated": bool(msg.enumerated),
+        "rollout_decisions": int(msg.rollout_decisions),
+        "compute_time_ms": float(msg.compute_time_ms), "act_ms": float(msg.act_ms),
+        "latency_ms": float(msg.latency_ms),
+        "observation_consistent": (bool(msg.observation_consistent)
+                                   if msg.observation_checked else None),
+    }
+    if d["source"] == PlannerDecision.SOURCE_FALLBACK:
+        d["fallback_collision_rate"] = float(msg.fallback_collision_rate)
+    if msg.reason:
+        d["reason"] = str(msg.reason)
+    return d
+
+
+# ---------------------------------------------------------------------- planner policies
+def planner_policies_msg(listing: Mapping[str, Any]) -> PlannerPolicies:
+    """contingency_msgs/PlannerPolicies from ``PolicyRegistry.listing`` (plus its
+    ``wall_time_s``); None becomes "" (strings) or NaN (``advertised_wall_s``)."""
+    return PlannerPolicies(
+        wall_time_s=_opt_float(listing.get("wall_time_s")),
+        usable=[str(n) for n in listing["usable"]],
+        policies=[PolicyStatus(
+            name=str(p["name"]), role=_opt_str(p.get("role")),
+            weights_sha256=_opt_str(p.get("weights_sha256")),
+            instance=_opt_str(p.get("instance")), state=str(p["state"]),
+            alive=bool(p.get("alive")), reason=_opt_str(p.get("reason")),
+            resets=int(p.get("resets") or 0),
+            advertised_wall_s=_opt_float(p.get("advertised_wall_s")))
+            for p in listing["policies"]])
+
+
+def _none_if(value: str) -> str | None:
+    return value or None
+
+
+def parse_planner_policies(msg: PlannerPolicies) -> dict[str, Any]:
+    """A /planner/policies as the listing dict it was built from ("" and NaN back to None)."""
+    wall = float(msg.wall_time_s)
+    return {
+        "usable": [str(n) for n in msg.usable],
+        "policies": [{"name": str(p.name), "role": str(p.role),
+                      "weights_sha256": _none_if(str(p.weights_sha256)),
+                      "instance": _none_if(str(p.instance)), "state": str(p.state),
+                      "alive": bool(p.alive), "reason": _none_if(str(p.reason)),
+                      "resets": int(p.resets),
+                      "advertised_wall_s": (float(p.advertised_wall_s)
+                                            if math.isfinite(p.advertised_wall_s) else None)}
+                     for p in msg.policies],
+        "wall_time_s": wall if math.isfinite(wall) else None,
+    }
+
+
+# ------------------------------------------------------------------------ episode events
+EPISODE_OUTCOMES = (EpisodeEvent.OUTCOME_SUCCESS, EpisodeEvent.OUTCOME_COLLISION,
+                    EpisodeEvent.OUTCOME_TIMEOUT)
+
+
+def episode_start_msg(episode: int, seed: int, mode: str, stamp_ns: int) -> EpisodeEvent:
+    msg = EpisodeEvent(episode=episode, event=EpisodeEvent.EVENT_START, seed=seed, mode=mode,
+                       sim_time_s=stamp_ns / NS_PER_S)
+    msg.header.stamp = time_msg(stamp_ns)
+    msg.header.frame_id = MAP_FRAME
+    return msg
+
+
+def episode_end_msg(episode: int, seed: int, mode: str, stamp_ns: int, outcome: str,
+                    steps: int, score: float, late_commands: int,
+                    fallback_decisions: int) -> EpisodeEvent:
+    msg = episode_start_msg(episode, seed, mode, stamp_ns)
+    msg.event = EpisodeEvent.EVENT_END
+    msg.outcome, msg.steps, msg.score = outcome, steps, float(score)
+    msg.late_commands, msg.fallback_decisions = late_commands, fallback_decisions
+    return msg
+
+
+def parse_episode_event(msg: EpisodeEvent) -> dict[str, Any]:
+    """A /sim/episode event as a dict, with the fields every consumer relies on checked:
+    ``{"event": "start", "episode", "seed", "mode", "sim_time_s"}`` or ``{"event": "end",
+    "episode", "seed", "outcome", "steps", "score", "late_commands", "fallback_decisions",
+    "sim_time_s"}``."""
+    kind = str(msg.event)
+    if kind not in (EpisodeEvent.EVENT_START, EpisodeEvent.EVENT_END):
+        shown = kind if len(kind) <= 40 else kind[:40] + "..."
+        raise MessageError(f"episode event: event is {shown!r}, expected 'start' or 'end'")
+    event: dict[str, Any] = {"event": kind, "episode": int(msg.episode), "seed": int(msg.seed)}
+    if kind == EpisodeEvent.EVENT_START:
+        event["mode"] = str(msg.mode)
+    else:
+        outcome = str(msg.outcome)
+        if outcome not in EPISODE_OUTCOMES:
+            shown = outcome if len(outcome) <= 40 else outcome[:40] + "..."
+            raise MessageError(f"episode event: outcome {shown!r} is not one of "
+                               f"{EPISODE_OUTCOMES}")
+        event.update(outcome=outcome, steps=int(msg.steps), score=float(msg.score),
+                     late_commands=int(msg.late_commands),
+                     fallback_decisions=int(msg.fallback_decisions))
+    event["sim_time_s"] = float(msg.sim_time_s)
     return event
 
 

@@ -1,5 +1,11 @@
 """Diagnostics of a node on /diagnostics: problems published as they happen, plus a periodic
-summary with counters. Each problem is also logged (throttled per kind)."""
+summary with counters. Each problem is also logged (throttled per kind).
+
+Two kinds of trouble, kept apart: a *problem* is expected, handled bad input (a malformed
+message from another node, refused: WARN, or a fault the node copes with); an exception caught
+in a callback is a bug (``exception``: ERROR status ``"<node>: callback_exception"`` naming the
+callback, counted per callback). Tests and ``contingency-stack`` treat any of the latter as a
+failure."""
 
 from __future__ import annotations
 
@@ -17,6 +23,7 @@ from .topics import DIAGNOSTICS
 OK = DiagnosticStatus.OK
 WARN = DiagnosticStatus.WARN
 ERROR = DiagnosticStatus.ERROR
+CALLBACK_EXCEPTION = "callback_exception"     # the kind of an unexpected exception's status
 
 
 class Diagnostics:
@@ -35,6 +42,7 @@ class Diagnostics:
         self._name = node.get_name()
         self._pub = node.create_publisher(DiagnosticArray, DIAGNOSTICS, qos.DIAGNOSTICS)
         self.counts: Counter[str] = Counter()
+        self.exceptions: Counter[str] = Counter()     # callback name -> exceptions caught
         self._last_log: dict[str, float] = {}
 
     def _publish(self, statuses: list[DiagnosticStatus]) -> None:
@@ -66,6 +74,25 @@ class Diagnostics:
         self._publish([self.status(level, kind, text, {"count": self.counts[kind],
                                                         **(values or {})})])
 
+    def exception(self, callback: str, exc: BaseException, trace: str) -> None:
+        """Count, log (the traceback at most every LOG_EVERY_S per callback) and publish one
+        unexpected exception caught in ``callback``."""
+        self.exceptions[callback] += 1
+        n = self.exceptions[callback]
+        now = time.monotonic()
+        key = f"{CALLBACK_EXCEPTION}:{callback}"
+        if now - self._last_log.get(key, -1e9) >= self.LOG_EVERY_S:
+            self._last_log[key] = now
+            self._node.get_logger().error(f"unexpected exception #{n} in {callback}:\n{trace}")
+        self._publish([self.status(ERROR, CALLBACK_EXCEPTION,
+                                   f"{callback}: {type(exc).__name__}: {exc}",
+                                   {"callback": callback, "count": n,
+                                    "exception": type(exc).__name__})])
+
     def summary(self, level: int, text: str, values: Mapping[str, object]) -> None:
         dropped = {f"problems.{k}": n for k, n in sorted(self.counts.items())}
-        self._publish([self.status(level, "status", text, {**values, **dropped})])
+        failed = {f"exceptions.{k}": n for k, n in sorted(self.exceptions.items())}
+        if failed:
+            level = max(level, ERROR)
+            text = f"{text}; {sum(self.exceptions.values())} unexpected exception(s) in callbacks"
+        self._publish([self.status(level, "status", text, {**values, **dropped, **failed})])

@@ -17,13 +17,13 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.context import Context
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
-from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
-from contingency_msgs.msg import GroundTruth
+from contingency_msgs.msg import EpisodeEvent, GroundTruth, PlannerDecision, PlannerPolicies
 
 from . import qos, topics
-from .convert import MessageError, parse_episode_event, parse_json
+from .convert import MessageError, parse_decision, parse_episode_event, parse_planner_policies
+from .diagnostics import CALLBACK_EXCEPTION
 
 
 @dataclass
@@ -83,11 +83,15 @@ class StackMonitor(Node):
         self.decision_count = 0
         self.malformed = 0          # messages on the watched topics that did not parse
         self.diagnostics: deque[tuple[float, Any]] = deque(maxlen=5000)
-        self.create_subscription(String, topics.EPISODE, self._on_episode, qos.EPISODE)
-        self.create_subscription(String, topics.DECISION, self._on_decision, qos.DECISION)
+        # Every unexpected exception a node reported (kept apart: never dropped for room).
+        self.exceptions: list[tuple[float, Any]] = []
+        self.create_subscription(EpisodeEvent, topics.EPISODE, self._on_episode, qos.EPISODE)
+        self.create_subscription(PlannerDecision, topics.DECISION, self._on_decision,
+                                 qos.DECISION)
         self.create_subscription(GroundTruth, topics.GROUND_TRUTH, self._on_truth,
                                  qos.GROUND_TRUTH)
-        self.create_subscription(String, topics.PLANNER_POLICIES, self._on_policies, qos.LATCHED)
+        self.create_subscription(PlannerPolicies, topics.PLANNER_POLICIES, self._on_policies,
+                                 qos.LATCHED)
         self.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self._on_diagnostics,
                                  qos.DIAGNOSTICS)
         self.start_client = self.create_client(Trigger, topics.SIM_START)
@@ -99,7 +103,7 @@ class StackMonitor(Node):
             self.episodes[episode] = EpisodeRecord(episode)
         return self.episodes[episode]
 
-    def _on_episode(self, msg: String) -> None:
+    def _on_episode(self, msg: EpisodeEvent) -> None:
         try:
             event = parse_episode_event(msg)
         except MessageError:
@@ -117,9 +121,9 @@ class StackMonitor(Node):
         if rec.mu is None:
             rec.mu = [int(t.behaviour) for t in msg.targets]
 
-    def _on_decision(self, msg: String) -> None:
+    def _on_decision(self, msg: PlannerDecision) -> None:
         try:
-            d = parse_json(msg, "decision")
+            d = parse_decision(msg)
             episode, decision = int(d["episode"]), int(d["decision"])
         except (MessageError, KeyError, TypeError, ValueError):
             self.malformed += 1
@@ -131,9 +135,9 @@ class StackMonitor(Node):
         rec.chosen[decision] = str(d.get("chosen"))
         rec.sources[str(d.get("source"))] += 1
 
-    def _on_policies(self, msg: String) -> None:
+    def _on_policies(self, msg: PlannerPolicies) -> None:
         try:
-            self.policies = parse_json(msg, "policies")
+            self.policies = parse_planner_policies(msg)
         except MessageError:
             self.malformed += 1
             return
@@ -143,6 +147,26 @@ class StackMonitor(Node):
         now = time.monotonic()
         for status in msg.status:
             self.diagnostics.append((now, status))
+            if status.name.endswith(": " + CALLBACK_EXCEPTION):
+                self.exceptions.append((now, status))
+
+    def exception_counts(self) -> dict[str, int]:
+        """``"<node>: <callback>"`` -> unexpected exceptions the node reported in it (each
+        report carries its running count per callback)."""
+        out: dict[str, int] = {}
+        for _, status in self.exceptions:
+            values = {kv.key: kv.value for kv in status.values}
+            key = f"{status.name.rsplit(': ', 1)[0]}: {values.get('callback', '?')}"
+            try:
+                count = int(values.get("count", 1))
+            except ValueError:
+                count = 1
+            out[key] = max(out.get(key, 0), count)
+        return out
+
+    def exception_report(self) -> str:
+        """The unexpected exceptions reported, one line each ("" if none)."""
+        return "\n".join(f"{status.name}: {status.message}" for _, status in self.exceptions)
 
     # ------------------------------------------------------------------------- waiting
     def spin_for(self, seconds: float) -> None:

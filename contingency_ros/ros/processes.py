@@ -9,6 +9,7 @@ SIGKILLed one lingers 20 s).
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -49,6 +50,10 @@ def ros_value(value: object) -> str:
         return "true" if value else "false"
     if isinstance(value, str):
         return value if value else "''"
+    if isinstance(value, list | tuple):
+        # A YAML flow sequence; strings double-quoted ("pi1:contingency" holds a colon).
+        return "[" + ", ".join(json.dumps(v) if isinstance(v, str) else ros_value(v)
+                               for v in value) + "]"
     return str(value)
 
 

@@ -31,6 +31,13 @@ A reset keeps the mirror: a description that arrives again with the same digest 
 process after a liveliness blip, or a restart with the same checkpoint) makes the record usable
 at once; another digest waits for its weights. Served actions are trusted only if their digest
 and instance are those the planner planned with (``served_distrust``).
+
+Only listed policies may drive: the planner's ``policies`` parameter is a ``PolicyList`` of
+``name:role[:sha256prefix]`` entries. A policy whose name is not listed is never subscribed to
+(``PolicyRegistry.note_unlisted`` reports each once, while it stays in the graph); a listed one
+whose description names another role, or weights whose digest does not start with the listed
+prefix, is refused (state ``refused``) and never mirrored. ``allow_unlisted`` (the planner's
+``allow_unlisted_policies``) admits any name, with its self-declared role, for experiments.
 """
 
 from __future__ import annotations
@@ -41,6 +48,8 @@ from collections import OrderedDict
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any
+
+from .topics import POLICY_NAME_PATTERN, valid_policy_name
 
 ROLE_ORDER = {"optimal": 0, "contingency": 1, "other": 2}
 INSTANCE_PATTERN = r"[A-Za-z0-9_-]{1,64}"
@@ -59,6 +68,91 @@ Decoder = Callable[[bytes, Mapping[str, Any], str], tuple[str, Any]]
 
 class DescriptionError(ValueError):
     """A policy description is malformed; the text says what and with which value."""
+
+
+class PolicyListError(ValueError):
+    """An entry of the planner's ``policies`` parameter is malformed; the text says which."""
+
+
+_DIGEST_PREFIX = re.compile(r"^[0-9a-f]{8,64}$")
+POLICY_ENTRY_FORMAT = "name:role[:sha256prefix]"
+# The stack's two policies (config/stack.yaml mirrors this): pi* and pi1.
+DEFAULT_POLICIES = ("pi_star:optimal", "pi1:contingency")
+
+
+@dataclass(frozen=True)
+class PolicySpec:
+    """One policy allowed to drive: its name, the role it must declare and, optionally, a
+    prefix (8 to 64 hex digits) of the SHA-256 digest its weights must have."""
+
+    name: str
+    role: str
+    digest_prefix: str = ""        # "" = any weights
+
+    @classmethod
+    def parse(cls, entry: str) -> PolicySpec:
+        """``name:role`` or ``name:role:sha256prefix``."""
+        parts = entry.strip().split(":")
+        if len(parts) not in (2, 3):
+            raise PolicyListError(f"policy entry {entry!r} is not of the form "
+                                  f"{POLICY_ENTRY_FORMAT}")
+        name, role = parts[0].strip(), parts[1].strip()
+        prefix = parts[2].strip().lower() if len(parts) == 3 else ""
+        if not valid_policy_name(name):
+            raise PolicyListError(f"policy entry {entry!r}: name {name!r} does not match "
+                                  f"{POLICY_NAME_PATTERN}")
+        if role not in ROLE_ORDER:
+            raise PolicyListError(f"policy entry {entry!r}: role {role!r} is not one of "
+                                  f"{list(ROLE_ORDER)}")
+        if len(parts) == 3 and not _DIGEST_PREFIX.match(prefix):
+            raise PolicyListError(f"policy entry {entry!r}: digest {prefix!r} is not 8 to 64 "
+                                  "hex digits of the weights' SHA-256")
+        return cls(name, role, prefix)
+
+    def __str__(self) -> str:
+        return f"{self.name}:{self.role}" + (f":{self.digest_prefix}" if self.digest_prefix
+                                             else "")
+
+    def mismatch(self, desc: PolicyDescription) -> str | None:
+        """Why ``desc`` may not drive as this listed policy (None: it may)."""
+        if desc.role != self.role:
+            return (f"policy {self.name}: describes itself as {desc.role!r}, but the planner's "
+                    f"policies parameter lists it as {self.role!r}; refused")
+        if not desc.digest.startswith(self.digest_prefix):
+            return (f"policy {self.name}: weights {desc.digest[:12]}... do not match the "
+                    f"listed digest {self.digest_prefix[:12]}...; refused")
+        return None
+
+
+class PolicyList:
+    """The policies allowed to drive (the planner's ``policies`` parameter), and whether
+    unlisted ones are admitted too (``allow_unlisted``: experiments only)."""
+
+    def __init__(self, specs: Iterable[PolicySpec], allow_unlisted: bool = False) -> None:
+        self.specs: dict[str, PolicySpec] = {}
+        for spec in specs:
+            if spec.name in self.specs:
+                raise PolicyListError(f"policy {spec.name!r} is listed twice")
+            self.specs[spec.name] = spec
+        self.allow_unlisted = allow_unlisted
+
+    @classmethod
+    def parse(cls, entries: Iterable[str], allow_unlisted: bool = False) -> PolicyList:
+        return cls((PolicySpec.parse(e) for e in entries if e.strip()), allow_unlisted)
+
+    @classmethod
+    def anything(cls) -> PolicyList:
+        return cls((), allow_unlisted=True)
+
+    def admits(self, name: str) -> bool:
+        return self.allow_unlisted or name in self.specs
+
+    def spec(self, name: str) -> PolicySpec | None:
+        return self.specs.get(name)
+
+    def __str__(self) -> str:
+        listed = ", ".join(str(s) for s in self.specs.values()) or "none"
+        return listed + (" (and any unlisted)" if self.allow_unlisted else "")
 
 
 def valid_instance(text: object) -> bool:
@@ -118,9 +212,11 @@ def served_distrust(served_digest: str | None, served_instance: str | None, dige
 class PolicyRecord:
     """What the planner knows of one ``/policy/<name>``. Times are monotonic seconds."""
 
-    def __init__(self, name: str, lease_s: float) -> None:
+    def __init__(self, name: str, lease_s: float, expected: PolicySpec | None = None) -> None:
         self.name = name
         self.lease_s = lease_s
+        self.expected = expected                 # its entry in the policy list (None: any)
+        self.disallowed: str | None = None       # why its description is refused by the list
         self.description: PolicyDescription | None = None   # confirmed: the serving process's
         self.stale: PolicyDescription | None = None         # the one the last reset invalidated
         self.weights: bytes | None = None
@@ -170,7 +266,7 @@ class PolicyRecord:
             return NO_DESCRIPTION
         if not self.alive(now):
             return NOT_ALIVE
-        if self.refused is not None:
+        if self.disallowed is not None or self.refused is not None:
             return REFUSED
         if self.mirror is None or self.mirror_digest != self.description.digest:
             return WAITING_FOR_WEIGHTS
@@ -182,6 +278,8 @@ class PolicyRecord:
     @property
     def reason(self) -> str | None:
         """Why it is not usable, where there is more to say than its state."""
+        if self.disallowed is not None:
+            return self.disallowed
         if self.refused is not None:
             return self.refused
         return self.reset_reason if self.description is None else None
@@ -194,6 +292,7 @@ class PolicyRecord:
             self.stale = self.description
         self.description = None
         self.refused = None
+        self.disallowed = None
         self.active_until = -math.inf
         self.reset_reason = why
         self.resets += 1
@@ -217,6 +316,7 @@ class PolicyRecord:
         if previous is None or previous.digest != desc.digest:
             self.refused = None
         self.description, self.stale, self.reset_reason = desc, None, None
+        self.disallowed = self.expected.mismatch(desc) if self.expected is not None else None
 
     def on_weights(self, weights: bytes, claimed: str | None) -> None:
         self.weights, self.weights_claimed = weights, claimed
@@ -267,7 +367,7 @@ class PolicyRecord:
         """Whether weights wait to be mirrored for the confirmed description."""
         d = self.description
         return (d is not None and self.weights is not None and self.refused is None
-                and self.mirror_digest != d.digest
+                and self.disallowed is None and self.mirror_digest != d.digest
                 and (self.weights_claimed is None or self.weights_claimed == d.digest))
 
     def build_mirror(self, decode: Decoder) -> tuple[bool, str]:
@@ -291,17 +391,33 @@ class PolicyRegistry:
     """Every discovered policy's record, and the usable ones in planning order (optimal,
     contingency, other; ties by name)."""
 
-    def __init__(self, lease_s: float, decode: Decoder) -> None:
+    def __init__(self, lease_s: float, decode: Decoder, allowed: PolicyList | None = None
+                 ) -> None:
         self.lease_s = lease_s
         self.decode = decode
+        self.allowed = allowed if allowed is not None else PolicyList.anything()
         self.records: dict[str, PolicyRecord] = {}
+        self.ignored: set[str] = set()           # unlisted policies in the graph, reported
 
     def __contains__(self, name: str) -> bool:
         return name in self.records
 
+    def admits(self, name: str) -> bool:
+        return self.allowed.admits(name)
+
     def add(self, name: str) -> PolicyRecord:
-        rec = self.records[name] = PolicyRecord(name, self.lease_s)
+        if not self.admits(name):
+            raise KeyError(f"policy {name} is not listed")
+        rec = self.records[name] = PolicyRecord(name, self.lease_s, self.allowed.spec(name))
         return rec
+
+    def note_unlisted(self, described: Iterable[str]) -> list[str]:
+        """Given every policy name described in the graph now, the unlisted ones not reported
+        before (in name order). One that leaves the graph is reported again if it returns."""
+        unlisted = {n for n in described if not self.admits(n)}
+        new = sorted(unlisted - self.ignored)
+        self.ignored = unlisted
+        return new
 
     def remove(self, name: str) -> None:
         del self.records[name]

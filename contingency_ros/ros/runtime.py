@@ -13,6 +13,7 @@ import functools
 import signal
 import sys
 import traceback
+from collections import Counter
 from collections.abc import Callable, Sequence
 from types import FrameType
 from typing import Any, Protocol, TypeVar
@@ -30,6 +31,7 @@ from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
 from ..scenario import Scenario, ScenarioError, load_scenario
+from .diagnostics import Diagnostics
 from .runtime_env import prepare_environment
 
 
@@ -84,19 +86,38 @@ def declare(node: Node, name: str, default: Any, descriptor: ParameterDescriptor
 F = TypeVar("F", bound=Callable[..., Any])
 
 
-def guarded(node: Node, callback: F) -> F:
-    """``callback`` with any exception logged (with its traceback) instead of raised: an
-    exception escaping a callback into EventsExecutor can take the process down (its error path
-    crashed on a QoS event callback here), and one bad message must never stop a node."""
+def report_exception(node: Node, callback: str, exc: BaseException) -> None:
+    """An unexpected exception caught in ``callback`` of ``node``: counted per callback and
+    published as an ERROR diagnostic naming it (``Diagnostics.exception``), through the node's
+    ``diag`` once it has one; logged with the traceback either way."""
+    trace = traceback.format_exc()
+    diag = getattr(node, "diag", None)
+    if isinstance(diag, Diagnostics):
+        diag.exception(callback, exc, trace)
+        return
+    counts = node.__dict__.setdefault("_early_exceptions", Counter())
+    counts[callback] += 1
+    node.get_logger().error(f"unexpected exception #{counts[callback]} in {callback} (before "
+                            f"diagnostics were up):\n{trace}")
+
+
+def guarded(node: Node, callback: F, name: str | None = None) -> F:
+    """``callback`` with any exception caught and reported (``report_exception``: counted,
+    ERROR on /diagnostics naming ``name``, default the callback's ``__name__``, and logged)
+    instead of raised: an exception escaping a callback into EventsExecutor can take the
+    process down (its error path crashed on a QoS event callback here), and one bad message
+    must never stop a node. Expected bad input is refused inside the callback, with a WARN
+    problem; what reaches this guard is a bug. ``functools.wraps`` keeps the signature, so rclpy
+    still sees whether the callback takes the message info."""
+    where: str = name or str(getattr(callback, "__name__", "callback"))
 
     @functools.wraps(callback)
     def run(*args: Any) -> Any:
         try:
             return callback(*args)
-        except Exception:
+        except Exception as exc:
             if node.context.ok():
-                node.get_logger().error(f"error in {getattr(callback, '__name__', 'callback')}:"
-                                        f"\n{traceback.format_exc()}")
+                report_exception(node, where, exc)
             return None
 
     return run  # type: ignore[return-value]
@@ -140,21 +161,24 @@ def spin(args: Sequence[str] | None, make_node: Callable[[], Node], prog: str) -
         executor = EventsExecutor()
         executor.add_node(node)
         loop: Any = node
-        failures = 0
         while rclpy.ok() and not _Stop.requested:
+            # Which part of the loop was running: an exception escaping spin_once comes from
+            # a callback that is not guarded.
+            where = "wake_timeout_s"
             try:
-                executor.spin_once(timeout_sec=min(MAX_WAKE_S, max(0.0, loop.wake_timeout_s())))
+                timeout = min(MAX_WAKE_S, max(0.0, loop.wake_timeout_s()))
+                where = "executor (unguarded callback)"
+                executor.spin_once(timeout_sec=timeout)
                 if not _Stop.requested:
+                    where = "on_wake"
                     loop.on_wake()
             except ExternalShutdownException:
                 break
-            except Exception:
+            except Exception as exc:
                 if not rclpy.ok():      # a callback racing an external shutdown
                     break
-                # A bug must not take the node down with it: log it and keep serving.
-                failures += 1
-                node.get_logger().error(f"unexpected error #{failures}:\n"
-                                        f"{traceback.format_exc()}")
+                # A bug must not take the node down with it: report it and keep serving.
+                report_exception(node, where, exc)
     except ParameterError as exc:
         print(f"{prog}: {exc}", file=sys.stderr)
         code = 2

@@ -7,7 +7,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import rclpy
 from rcl_interfaces.msg import SetParametersResult
@@ -70,7 +70,11 @@ class NodeSet:
 
 class Probe:
     """The test process on the stack's domain: a StackMonitor plus publishers and a parameter
-    client."""
+    client. Every probe of the process is kept in ``Probe.created``, so that a test fixture can
+    fail any test during which a node reported an unexpected exception
+    (``unexpected_exceptions``)."""
+
+    created: ClassVar[list[Probe]] = []
 
     def __init__(self, domain_id: int, name: str = "test_probe") -> None:
         prepare_environment()
@@ -79,6 +83,8 @@ class Probe:
                    signal_handler_options=SignalHandlerOptions.NO)
         self.monitor = StackMonitor(self.context, name=name, keep_decisions=20000)
         self._publishers: dict[tuple[str, type], Publisher] = {}
+        self.exceptions_seen = 0       # of monitor.exceptions, already reported
+        Probe.created.append(self)
 
     def publisher(self, msg_type: type, topic: str, qos: QoSProfile) -> Publisher:
         key = (topic, msg_type)
@@ -123,6 +129,17 @@ class Probe:
     def close(self) -> None:
         self.monitor.close()
         rclpy.try_shutdown(context=self.context)
+
+
+def unexpected_exceptions() -> list[str]:
+    """The unexpected callback exceptions (ERROR ``<node>: callback_exception`` diagnostics)
+    that any probe of this process received since this was last called; one line each."""
+    out: list[str] = []
+    for probe in Probe.created:
+        new = probe.monitor.exceptions[probe.exceptions_seen:]
+        probe.exceptions_seen += len(new)
+        out += [f"{s.name}: {s.message}" for _, s in new]
+    return out
 
 
 def wait_exit(proc: NodeProcess, timeout_s: float) -> int | None:

@@ -1,9 +1,11 @@
-"""Topic and service names of the stack, and the decision label that ties messages together.
+"""Topic and service names of the stack, their message types, and the decision label that ties
+messages together.
 
 Every message about decision j of episode k carries the label ``"e<k>/d<j>"``: the
-observation's and the actions' ``layout.dim[0].label``, the command's ``header.frame_id``; the
-scene and the ground truth (contingency_msgs) carry it as their ``episode`` and ``decision``
-fields. Labels order as (episode, decision).
+observation's ``layout.dim[0].label``, the command's ``header.frame_id``; the scene, the ground
+truth, the policies' actions and the planner's decisions (contingency_msgs) carry it as their
+``episode`` and ``decision`` fields (actions and decisions in ``header.frame_id`` too). Labels
+order as (episode, decision).
 """
 
 from __future__ import annotations
@@ -23,6 +25,27 @@ COMMAND = "/planner/command"
 DECISION = "/planner/decision"
 PLANNER_POLICIES = "/planner/policies"
 DIAGNOSTICS = "/diagnostics"
+
+# Message types (``pkg/msg/Type``) of the topics above and of /policy/<name>/<leaf>.
+TOPIC_TYPES = {
+    CLOCK: "rosgraph_msgs/msg/Clock",
+    SCENE: "contingency_msgs/msg/PerceivedScene",
+    OBSERVATION: "std_msgs/msg/Float32MultiArray",
+    EGO_ODOM: "nav_msgs/msg/Odometry",
+    MARKERS: "visualization_msgs/msg/MarkerArray",
+    EPISODE: "contingency_msgs/msg/EpisodeEvent",
+    GROUND_TRUTH: "contingency_msgs/msg/GroundTruth",
+    COMMAND: "geometry_msgs/msg/AccelStamped",
+    DECISION: "contingency_msgs/msg/PlannerDecision",
+    PLANNER_POLICIES: "contingency_msgs/msg/PlannerPolicies",
+    DIAGNOSTICS: "diagnostic_msgs/msg/DiagnosticArray",
+}
+POLICY_TYPES = {
+    "action": "contingency_msgs/msg/PolicyAction",
+    "description": "contingency_msgs/msg/PolicyDescription",
+    "weights": "std_msgs/msg/UInt8MultiArray",
+}
+DESCRIPTION_TYPE = POLICY_TYPES["description"]
 
 POLICY_PREFIX = "/policy/"
 POLICY_LEAVES = ("action", "description", "weights")
