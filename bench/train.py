@@ -7,7 +7,8 @@ simulator call; stable-baselines3 steps our Gymnasium ``LeftTurnEnv`` (one envir
 standard DQN loop). One CPU thread each. Reports environment steps/s and gradient updates/s,
 and the wall time of the shipped training run from models/*.json.
 
-Last line: JSON with steps_per_s, sb3_steps_per_s, ratio (target >= 3).
+Last line: JSON with steps_per_s, sb3_steps_per_s, ratio (target >= 3) and the recorded wall
+time of training the five runs of models/runs (target <= 1200 s).
 """
 
 from __future__ import annotations
@@ -72,6 +73,12 @@ def shipped_training_time() -> str:
     return f"{wall} s for all three policies (models/pi_star.json)"
 
 
+def runs_training_time() -> float | None:
+    """Wall time of the last ``contingency-train --seeds ... --out models/runs`` (all runs)."""
+    meta = MODELS / "runs" / "runs.json"
+    return float(json.loads(meta.read_text())["wall_s"]) if meta.exists() else None
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--steps", type=int, default=20_000, help="environment steps per trainer")
@@ -89,9 +96,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"{'contingency_ros (batched)':<28}{ours[0]:>14.0f}{ours[1]:>12.0f}")
     print(f"{'stable-baselines3 DQN':<28}{sb3[0]:>14.0f}{sb3[1]:>12.0f}")
     print(f"ratio {ratio:.2f} (target >= 3); shipped training: {shipped_training_time()}")
+    runs_s = runs_training_time()
+    if runs_s is not None:
+        print(f"the five training runs (models/runs/runs.json): {runs_s:.0f} s of wall time "
+              "(target <= 1200 s)")
     print(json.dumps({"steps_per_s": round(ours[0], 1), "sb3_steps_per_s": round(sb3[0], 1),
                       "ratio": round(ratio, 2), "updates_per_s": round(ours[1], 1),
-                      "sb3_updates_per_s": round(sb3[1], 1)}))
+                      "sb3_updates_per_s": round(sb3[1], 1), "runs_training_wall_s": runs_s}))
     return 0
 
 

@@ -1,17 +1,29 @@
 """contingency-train: learn pi*, pi1 and pi1 with replay-buffer initialisation (Algorithm 1).
 
 Double DQN with a target network and a replay buffer per policy; the learners alternate episodes
-on the training distribution (every target aggressive). The contingency learners start when
+on the training distribution (every target aggressive), one batched decision of --envs-per-policy
+environments each in turn. The contingency learners start when
 pi*'s buffer is full and receive the trajectory penalty R_pen = -alpha / (M + delta) on their
 last transition; pi1_rbinit starts a share beta of its episodes from states of pi*'s buffer.
 
-With --jobs 2 (the default on a machine with two or more cores) the two contingency learners
-train in two processes, each beside its own copy of pi*: pi*'s experience never depends on
-theirs, so both copies are identical bit for bit (checked through the weights digest) and the
-result is that of one joint run, in about half the time.
+Model selection uses the training distribution only. Every --selection-every transitions of a
+learner, its greedy policy drives --selection-episodes held-out episodes with every target
+aggressive (drawn once from the training seed, a stream no training environment uses), and the
+learner keeps the weights with the best mean of its own objective: pi*, the score R; a
+contingency learner, R + R_pen against pi*'s latest buffer samples, evaluated only once pi* has
+finished (before, the reference moves and objectives are not comparable). Mixed traffic, the
+evaluation distribution, is never looked at; nor is any other choice (steps, hyper-parameters)
+made on it. The selected weights ship; the final ones go to <out>/final/; every evaluation is in
+<out>/selection.csv. --selection-every 0 (and --paper-literal) keeps the final weights.
 
-Writes <out>/{pi_star,pi1,pi1_rbinit}.{safetensors,json}, training_curves.csv and
-training_curves.png (the paper's Fig. 3).
+--seeds S... trains one independent run per seed into <out>/seed<S>/, each in the layout of
+models/. With --jobs 2 or more, each run's two contingency learners train in two processes,
+each beside its own copy of pi*: pi*'s experience never depends on theirs, so both copies are
+identical bit for bit (checked through the weights digest) and the result is that of one joint
+run; --jobs processes work at a time over every run's tasks.
+
+Writes <out>/{pi_star,pi1,pi1_rbinit}.{safetensors,json}, final/, selection.csv,
+training_curves.csv and training_curves.png (the paper's Fig. 3).
 """
 
 from __future__ import annotations
