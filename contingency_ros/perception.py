@@ -19,12 +19,15 @@ not), so a range changes what is reported, never the other targets' readings.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
 
-from .observation import ObservationCodec
-from .simulator import SimState, Simulator
+if TYPE_CHECKING:
+    # Not at run time: the scene types (``PerceivedScene``, decoded by every ROS node) need
+    # neither the simulator nor its numba kernels; ``Perception`` gets them with its Simulator.
+    from .simulator import SimState, Simulator
 
 FloatArray = NDArray[np.float64]
 
@@ -99,6 +102,8 @@ class Perception:
         self.speed_noise_std_mps = cfg.speed_noise_std_mps
         self.sensing_range_m = cfg.sensing_range_m
         self.path = sim.path
+        from .observation import ObservationCodec
+
         self.codec = ObservationCodec.from_simulator(sim)
 
     @property

@@ -43,9 +43,8 @@ from rclpy.topic_endpoint_info import TopicEndpointInfo
 from contingency_ros.bag import naming
 from contingency_ros.bag.errors import BagError
 from contingency_ros.bag.labels import LabelReader, label_reader
-from contingency_ros.bag.msgdefs import MessageDefinitions
+from contingency_ros.bag.msgdefs import MessageDefinitions, message_class
 from contingency_ros.bag.qos import INFINITE_NS, QosProfile
-from contingency_ros.bag.replay import message_class
 from contingency_ros.bag.writer import COMPRESSIONS, BagWriter
 from contingency_ros.ros.diagnostics import OK, WARN, Diagnostics
 from contingency_ros.ros.episode_routing import PENDING_HOLD_S, EpisodeEntry, EpisodeRouter

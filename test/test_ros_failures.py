@@ -6,16 +6,22 @@ a node with guarded callbacks, and a Probe listening to /diagnostics."""
 
 from __future__ import annotations
 
+import signal
+import subprocess
+import sys
 from collections.abc import Iterator
+from pathlib import Path
 
 import pytest
 import rclpy
-from diagnostic_msgs.msg import DiagnosticStatus
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.node import Node
 from std_msgs.msg import String
 
-from contingency_ros.ros import qos
+from contingency_msgs.msg import EpisodeEvent
+from contingency_ros.ros import qos, topics
 from contingency_ros.ros.diagnostics import CALLBACK_EXCEPTION, Diagnostics
+from contingency_ros.ros.processes import node_environment
 from contingency_ros.ros.runtime import guarded, report_exception
 from contingency_ros.ros.testing import Probe, unexpected_exceptions
 
@@ -107,3 +113,34 @@ def test_guard_keeps_the_callback_signature(probe: Probe) -> None:
         assert len(inspect.signature(guarded(node, two)).parameters) == 2
     finally:
         node.destroy_node()
+
+
+def test_stack_summary_exits_1_on_a_reported_exception(probe: Probe, tmp_path: Path) -> None:
+    """The launch file's observer (scripts/nodes/stack_summary) fails the run, as
+    contingency-stack does, when a node reported an unexpected exception: after printing the
+    summary with its count, it exits 1 (and `ros2 launch` then exits 1 too)."""
+    script = Path(__file__).resolve().parents[1] / "scripts" / "nodes" / "stack_summary"
+    proc = subprocess.Popen([sys.executable, str(script), "--episodes", "1"],
+                            env=node_environment(DOMAIN, tmp_path), stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        status = DiagnosticStatus(level=DiagnosticStatus.ERROR,
+                                  name=f"buggy_node: {CALLBACK_EXCEPTION}",
+                                  message="_on_input: ZeroDivisionError: a bug",
+                                  values=[KeyValue(key="callback", value="_on_input"),
+                                          KeyValue(key="count", value="1")])
+        # Subscribers: this probe's monitor and stack_summary's.
+        probe.publish(DiagnosticArray(status=[status]), topics.DIAGNOSTICS, qos.DIAGNOSTICS,
+                      subscribers=2)
+        probe.wait(lambda: False, 1.0)          # let the report arrive before the episode ends
+        probe.publish(EpisodeEvent(episode=0, event=EpisodeEvent.EVENT_END, outcome="success"),
+                      topics.EPISODE, qos.EPISODE, subscribers=2)
+        out, err = proc.communicate(timeout=30.0)
+    finally:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
+            proc.communicate(timeout=15.0)
+    unexpected_exceptions()                     # the probe saw the fake report too: expected
+    assert proc.returncode == 1, (out, err)
+    assert "unexpected exceptions in node callbacks: 1" in out
+    assert "buggy_node: callback_exception: _on_input: ZeroDivisionError: a bug" in err

@@ -17,6 +17,7 @@ next to the ``.msg``.
 
 from __future__ import annotations
 
+import importlib
 import json
 import os
 import re
@@ -24,8 +25,9 @@ import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
-from .errors import DefinitionNotFoundError
+from .errors import BagError, DefinitionNotFoundError
 
 SEPARATOR = "=" * 80
 PRIMITIVE_TYPES = frozenset({
@@ -65,6 +67,19 @@ class TypeName:
     def short(self) -> str:
         """``pkg/Type``: the name a ``.msg`` file uses for a field type."""
         return f"{self.package}/{self.name}"
+
+
+def message_class(type_name: str) -> Any:
+    """The Python message class of ``type_name`` (``pkg/msg/Type`` or ``pkg/Type``), from its
+    installed message package; ``BagError`` if that package is not installed. Here rather than
+    in ``replay``, so that the recorder gets it without loading the bag reader."""
+    t = TypeName.parse(type_name)
+    try:
+        module = importlib.import_module(f"{t.package}.{t.interface}")
+        return getattr(module, t.name)
+    except (ImportError, AttributeError):
+        raise BagError(f"cannot replay {t.full}: its Python message package {t.package} is not "
+                       "installed") from None
 
 
 def msg_dependencies(text: str, package: str) -> list[str]:

@@ -17,7 +17,6 @@ stay latched). Messages go out as recorded bytes (no decoding). ``/clock``:
 from __future__ import annotations
 
 import heapq
-import importlib
 import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
@@ -25,7 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from .errors import BagError
-from .msgdefs import TypeName
+from .msgdefs import message_class
 from .reader import ChannelInfo, RawMessage, inspect, iter_messages
 
 CLOCK_TOPIC = "/clock"
@@ -45,16 +44,6 @@ def _merged(paths: Sequence[Path], topics: set[str] | None) -> Iterator[RawMessa
     streams = [iter_messages(p, topics & {c.topic for c in inspect(p).channels.values()}
                              if topics is not None else None) for p in paths]
     return heapq.merge(*streams, key=lambda m: m.log_time_ns)
-
-
-def message_class(type_name: str) -> Any:
-    t = TypeName.parse(type_name)
-    try:
-        module = importlib.import_module(f"{t.package}.{t.interface}")
-        return getattr(module, t.name)
-    except (ImportError, AttributeError):
-        raise BagError(f"cannot replay {t.full}: its Python message package {t.package} is not "
-                       "installed") from None
 
 
 def publisher_qos(ch: ChannelInfo) -> Any:

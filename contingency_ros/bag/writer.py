@@ -19,7 +19,6 @@ import struct
 import zlib
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
 from mcap.data_stream import RecordBuilder
@@ -81,6 +80,9 @@ COMPRESSIONS = ("zstd", "lz4", "none")
 
 
 def _library() -> str:
+    # importlib.metadata costs ~20 ms to import: only when a file is written.
+    from importlib.metadata import PackageNotFoundError, version
+
     try:
         return f"contingency_ros.bag (mcap-python {version('mcap')} records)"
     except PackageNotFoundError:

@@ -12,7 +12,7 @@ import json
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from builtin_interfaces.msg import Time
@@ -38,11 +38,15 @@ from contingency_msgs.msg import (
 from contingency_msgs.msg import PerceivedScene as PerceivedSceneMsg
 from contingency_msgs.msg import PolicyDescription as PolicyDescriptionMsg
 
-from ..geometry import EgoPath
 from ..perception import PerceivedScene, PerceptionError
-from ..simulator import SimState, Simulator
 from .registry import INSTANCE_PATTERN, valid_instance
 from .topics import EGO_FRAME, MAP_FRAME, Label, LabelError
+
+if TYPE_CHECKING:
+    # Types only: a node that never steps the simulator (the policies, the recorder, the
+    # monitors) does not load it, its numba kernels or the scenario's geometry.
+    from ..geometry import EgoPath
+    from ..simulator import SimState, Simulator
 
 NS_PER_S = 1_000_000_000
 DIGEST_PREFIX = "sha256:"
