@@ -25,7 +25,7 @@ setup(
     version="0.1.0",
     description="Hierarchical contingency planning for an unprotected left turn, on ROS 2 Jazzy",
     packages=find_packages(include=[PACKAGE, f"{PACKAGE}.*", "sim_node", "policy_nodes",
-                                    "planner_node", "recorder_node"]),
+                                    "planner_node", "recorder_node", "viewer_node"]),
     # The packages sit at the top of the checkout. Naming it as the package root lets
     # `pip install -e .` put the checkout on sys.path (setuptools' lenient editable mode)
     # rather than install an import finder, which setuptools announces with a notice box.
@@ -56,6 +56,9 @@ setup(
         "test": ["pytest>=8", "pytest-timeout>=2.3", "ruff>=0.6", "mypy>=1.10", "types-PyYAML",
                  "rosbags>=0.10"],
         "bench": ["stable-baselines3>=2.3"],
+        # viewer_node (contingency-stack --view): the Foxglove WebSocket server. websockets is
+        # the independent protocol client of test/test_viewer.py and bench/viewer.py.
+        "view": ["foxglove-sdk>=0.30", "websockets>=12"],
     },
     zip_safe=True,
     maintainer="contingency_ros developers",
@@ -72,6 +75,7 @@ setup(
             "policy_node = policy_nodes.main:main",
             "planner_node = planner_node.main:main",
             "recorder_node = recorder_node.main:main",
+            "viewer_node = viewer_node.main:main",
         ],
     },
 )

@@ -2,10 +2,12 @@
 
     ros2 launch contingency_ros contingency.launch.py [params_file:=...] [mode:=realtime]
         [seed:=3] [planner_seed:=7] [episodes:=20] [record:=true] [bag_dir:=bags]
+        [view:=true] [view_port:=8765]
 
 Starts the nodes ``contingency-stack`` starts, from the same params file (default
 ``share/contingency_ros/config/stack.yaml``): sim_node, one policy_node per section that holds a
-``checkpoint`` (pi_star and pi1), planner_node, with record:=true recorder_node, and
+``checkpoint`` (pi_star and pi1), planner_node, with record:=true recorder_node, with view:=true
+viewer_node (the stack live in Foxglove on ws://localhost:8765, docs/view.md), and
 stack_summary, which waits until the graph is up (every policy mirrored by the planner, the
 recorder subscribed), starts the episodes through /sim/start and prints one line per episode and
 the summary, as ``contingency-stack`` does. With episodes:=N the sim exits after the N-th
@@ -121,8 +123,10 @@ def _stack(context: LaunchContext) -> list[Action]:
     episodes = _int_arg(context, "episodes")
     record = _bool_arg(context, "record")
     bag_dir = os.path.abspath(_arg(context, "bag_dir") or "bags")
+    view = _bool_arg(context, "view")
+    view_port = _arg(context, "view_port")
     try:
-        specs = stack_nodes(read_config(Path(params_file)), record)
+        specs = stack_nodes(read_config(Path(params_file)), record, view=view)
     except StackError as exc:
         raise RuntimeError(f"params_file:={params_file}: {exc}") from None
     n_policies = sum(spec.executable == "policy_node" for spec in specs)
@@ -137,6 +141,7 @@ def _stack(context: LaunchContext) -> list[Action]:
                      **({"wait_for_recorder": "recorder_node"} if record else {})},
         "planner_node": {"seed": planner_seed},
         "recorder_node": {"output_dir": bag_dir},
+        "viewer_node": {"port": _int_arg(context, "view_port")} if view_port else {},
     }
     actions: list[Action] = []
     policies: list[str] = []
@@ -179,5 +184,11 @@ def generate_launch_description() -> LaunchDescription:
         DeclareLaunchArgument("bag_dir", default_value="bags",
                               description="where the recorder writes (relative to the "
                                           "working directory)"),
+        DeclareLaunchArgument("view", default_value="false",
+                              description="start viewer_node: the stack live in Foxglove "
+                                          "(needs foxglove-sdk)"),
+        DeclareLaunchArgument("view_port", default_value="",
+                              description="viewer_node's WebSocket port (default: its port "
+                                          "parameter, 8765)"),
         OpaqueFunction(function=_stack),
     ])

@@ -19,20 +19,25 @@ import numpy as np
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-OWN = {"contingency_ros", "sim_node", "policy_nodes", "planner_node", "recorder_node"}
+OWN = {"contingency_ros", "sim_node", "policy_nodes", "planner_node", "recorder_node",
+       "viewer_node"}
 # Python libraries: their rosdep key, or None where rosdep has none for Ubuntu noble (Jazzy's
 # platform; checked against ros/rosdistro's rosdep/python.yaml): those are in the README.
 PYTHON_KEYS = {"numpy": "python3-numpy", "yaml": "python3-yaml", "tqdm": "python3-tqdm",
                "numba": None, "safetensors": None, "mcap": None, "mcap_ros2": None,
                "zstandard": None, "lz4": None}
 PIP_NAMES = {"yaml": "pyyaml", "mcap_ros2": "mcap-ros2-support"}
-EXTRAS = {"torch": "train", "gymnasium": "train", "matplotlib": "plot"}
+EXTRAS = {"torch": "train", "gymnasium": "train", "matplotlib": "plot", "foxglove": "view",
+          "websockets": "view"}
+PIP_NAMES["foxglove"] = "foxglove-sdk"
 # Modules that may import an extra (lazily, inside the function that needs it, where noted).
 EXTRA_USERS = {
     "contingency_ros/qnetwork.py", "contingency_ros/env.py", "contingency_ros/drawing.py",
     "contingency_ros/checkpoint.py",            # lazily: network() and q_values_match()
     "contingency_ros/bag/plot.py",              # lazily
     "contingency_ros/ros/testing.py",           # lazily: random-weight checkpoints for tests
+    "viewer_node/node.py",                      # main.py checks for foxglove before importing it
+    "contingency_ros/ros/ws_client.py",         # lazily: the Foxglove client of tests, benches
 }
 
 
@@ -114,7 +119,7 @@ def test_package_xml_declares_every_import() -> None:
                  "launch_ros", "contingency_msgs", "python3-numpy", "python3-yaml"):
         assert name in exec_deps, name
     assert {"torch", "gymnasium", "matplotlib"}.isdisjoint(install)
-    assert "[ros,train,plot,test,bench]" in (REPO / "scripts" / "setup_env.sh").read_text()
+    assert "[ros,train,plot,test,bench,view]" in (REPO / "scripts" / "setup_env.sh").read_text()
 
 
 BLOCKED = ("torch", "gymnasium", "matplotlib")

@@ -2,7 +2,8 @@
 
 Starts sim_node, one policy_node per policy section of the parameter file (by default pi_star
 from models/pi_star as the optimal policy and pi1 from models/pi1_rbinit as the contingency
-policy), planner_node and, with --bags and an installed recorder_node, the recorder; waits until
+policy), planner_node, with --bags and an installed recorder_node the recorder, and with --view
+viewer_node (the stack live in Foxglove, docs/view.md); waits until
 the graph is up (every node subscribed, every policy mirrored by the planner), starts the
 episodes (/sim/start; when recording, the sim holds them until the recorder is subscribed to
 every per-decision topic: its ``wait_for_recorder`` parameter), prints one line per episode and
@@ -95,10 +96,11 @@ def check_policy_list(policies: Sequence[dict[str, Any]], planner: dict[str, Any
                              f"parameter lists it as {spec.role!r}: the planner would refuse it")
 
 
-def stack_nodes(config: dict[str, dict[str, Any]], record: bool) -> list[NodeSpec]:
+def stack_nodes(config: dict[str, dict[str, Any]], record: bool,
+                view: bool = False) -> list[NodeSpec]:
     """The processes to start: sim, every section with a ``checkpoint`` (a policy node), the
-    planner, and the recorder when recording. Every policy must be one the planner's
-    ``policies`` parameter lists (``check_policy_list``)."""
+    planner, the recorder when recording and the Foxglove viewer with ``view``. Every policy
+    must be one the planner's ``policies`` parameter lists (``check_policy_list``)."""
     specs = [NodeSpec("sim_node", "sim_node", config.get("sim_node", {}))]
     for name, params in config.items():
         if name != "/**" and "checkpoint" in params:
@@ -112,12 +114,19 @@ def stack_nodes(config: dict[str, dict[str, Any]], record: bool) -> list[NodeSpe
                       specs[-1].params)
     if record:
         specs.append(NodeSpec("recorder_node", "recorder_node", config.get("recorder_node", {})))
+    if view:
+        specs.append(NodeSpec("viewer_node", "viewer_node", config.get("viewer_node", {})))
     return specs
 
 
 def recorder_available() -> bool:
     return importlib.util.find_spec("recorder_node.main") is not None or bool(
         shutil.which("recorder_node"))
+
+
+def viewer_available() -> bool:
+    """viewer_node needs foxglove-sdk (``pip install 'contingency_ros[view]'``)."""
+    return importlib.util.find_spec("foxglove") is not None
 
 
 def parse_set(items: Sequence[str]) -> dict[str, dict[str, Any]]:
@@ -195,7 +204,10 @@ class Stack:
             print("contingency-stack: no recorder_node installed; not recording",
                   file=sys.stderr)
             self.record = False
-        self.specs = stack_nodes(config, self.record)
+        if args.view and not viewer_available():
+            raise StackError("--view: the foxglove-sdk package is not installed; install it "
+                             "with pip install 'contingency_ros[view]'")
+        self.specs = stack_nodes(config, self.record, view=args.view)
         overrides = parse_set(args.set)
         check_policy_list([{**spec.params, **overrides.get(spec.name, {})} for spec in self.specs
                            if spec.executable == "policy_node"],
@@ -228,6 +240,8 @@ class Stack:
                         str(spec.params["checkpoint"])).name)
             elif spec.executable == "recorder_node":
                 params.setdefault("output_dir", str(Path(args.bags).resolve()))
+            elif spec.executable == "viewer_node" and args.view_port is not None:
+                params["port"] = args.view_port
             self.procs.append(processes.node_process(spec.executable, spec.name, log_dir,
                                                      [config_path], params))
         self.env = processes.node_environment(args.domain_id, log_dir)
@@ -378,6 +392,12 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--record", action=argparse.BooleanOptionalAction, default=None,
                     help="with --bags: require (--record) or skip (--no-record) the recorder "
                          "(default: record if recorder_node is installed)")
+    ap.add_argument("--view", action="store_true",
+                    help="also start viewer_node: the stack live in Foxglove on "
+                         "ws://localhost:8765 (docs/view.md; needs foxglove-sdk)")
+    ap.add_argument("--view-port", type=int, default=None,
+                    help="with --view: the viewer's port (default: viewer_node's port "
+                         "parameter, 8765)")
     ap.add_argument("--domain-id", type=int, default=int(os.environ.get("ROS_DOMAIN_ID", 0)),
                     help="ROS_DOMAIN_ID of the stack (default: $ROS_DOMAIN_ID or 0)")
     ap.add_argument("--log-dir", default=None,
@@ -400,6 +420,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.episodes < 0:
         ap.error(f"--episodes must be >= 0, got {args.episodes}")
+    if args.view_port is not None and not (args.view and 0 <= args.view_port <= 65535):
+        ap.error(f"--view-port needs --view and a port in 0..65535, got {args.view_port}")
     if not 0 <= args.domain_id <= 232:
         ap.error(f"--domain-id must be in 0..232, got {args.domain_id}")
     from ..ros import paths

@@ -26,6 +26,7 @@ NODE_MODULES = {
     "policy_node": "policy_nodes.main",
     "planner_node": "planner_node.main",
     "recorder_node": "recorder_node.main",
+    "viewer_node": "viewer_node.main",
 }
 
 

@@ -1,0 +1,1 @@
+"""rclpy shell: the stack served to Foxglove over its WebSocket protocol (see docs/view.md)."""
