@@ -47,7 +47,8 @@ CONDITIONS = (
 )
 
 # Where the project departs from the paper: (what, the paper, the project, why, JSON of the
-# variant that undoes it, or None where no evaluation isolates it).
+# variant that undoes it, or None where no evaluation isolates it[, JSON of the project's
+# defaults under the same condition; default table1]).
 DEVIATIONS = (
     ("Equally safe policies", "the first of Π, π* (Algorithm 2's argmin)",
      "the one that clears the conflict zone soonest (`planner.break_ties_by_progress`)",
@@ -56,6 +57,8 @@ DEVIATIONS = (
     ("Belief p(μ|τ)", "the ε_v consistency filter, uniform over the consistent behaviours",
      "Bayes with the sensor model, robust (`belief.update: likelihood`)",
      "under sensor noise the filter eliminates the true behaviour", "consistency"),
+    ("Belief p(μ|τ), speed noise σ_v = 0.5 m/s", "as above", "as above", "as above",
+     "speed_noise_0.5_consistency", "speed_noise_0.5"),
     ("Planner inputs", "the simulator's state (desired speeds known)",
      "perception only: positions and speeds, desired speeds estimated",
      "a vehicle knows no other driver's desired speed", "privileged"),
@@ -199,7 +202,7 @@ def targets(name: str) -> str:
                     f"{pm(result['aggregate'][h]['success_rate'])} | {yes(m >= 0.995)} |")
         star, hs = mean_of(result, "pi_star", "avg_score"), mean_of(result, h, "avg_score")
         gap = None if star is None or hs is None else star - hs
-        rows.append(f"| {SHORT[h]}, mean over runs: average score within 0.1 of π*'s | "
+        rows.append(f"| {SHORT[h]}, mean over runs: average score at most 0.1 below π*'s | "
                     f"{f3(hs)} against {f3(star)}: {f3(gap)} | "
                     f"{yes(gap is not None and gap <= 0.1)} |")
     return "\n".join(rows)
@@ -232,7 +235,8 @@ def generalisation(_: str) -> str:
 
 
 def scores(_: str) -> str:
-    rows = ["| condition | π* score | H-control + init. score | gap | privileged score |",
+    rows = ["| condition | π* score | H-control + init. score | gap (π* − H-control + init.) "
+            "| privileged score |",
             "|---|---|---|---|---|"]
     for name, what in CONDITIONS:
         result = load(name)
@@ -263,27 +267,37 @@ def paper_literal(_: str) -> str:
     return "\n".join(rows)
 
 
+def subset_mean(result: dict[str, Any], c: str, key: str, runs: list[str]) -> float | None:
+    xs = [result["runs"][r]["controllers"][c][key] for r in runs]
+    return None if any(x is None for x in xs) else sum(xs) / len(xs)
+
+
 def deviations(_: str) -> str:
-    base = load("table1")
+    table1 = load("table1")
     rows = ["| | the paper | the project | why | H-control + init. with the paper's choice "
-            "(success, score) | change from the project's |", "|---|---|---|---|---|---|"]
-    for what, paper, ours, why, variant in DEVIATIONS:
+            "(success, score) | change from the project's, same runs |",
+            "|---|---|---|---|---|---|"]
+    for what, paper, ours, why, variant, *against in DEVIATIONS:
+        base = load(against[0]) if against else table1
         if variant is None or not (variant == "privileged" or exists(variant)):
             effect, delta = "not isolated", "–"
         else:
-            if variant == "privileged":
-                r, c = base, PRIVILEGED
-            else:
-                r, c = load(variant), H
+            r, c = (base, PRIVILEGED) if variant == "privileged" else (load(variant), H)
+            runs = list(r["runs"])
             s, v = mean_of(r, c), mean_of(r, c, "avg_score")
-            s0, v0 = mean_of(base, H), mean_of(base, H, "avg_score")
-            effect = f"{pm(r['aggregate'][c]['success_rate'])}, {f3(v)} (`{variant}`)"
-            delta = ("n/a" if None in (s, v, s0, v0)
-                     else f"{s - s0:+.3f} success, {v - v0:+.3f} score")  # type: ignore[operator]
+            s0, v0 = (subset_mean(base, H, "success_rate", runs),
+                      subset_mean(base, H, "avg_score", runs))
+            effect = (f"{pm(r['aggregate'][c]['success_rate'])}, {f3(v)} "
+                      f"({len(runs)} runs, `{variant}`)")
+            delta = ("n/a" if s is None or v is None or s0 is None or v0 is None
+                     else f"{s - s0:+.3f} success, {v - v0:+.3f} score")
         rows.append(f"| {what} | {paper} | {ours} | {why} | {effect} | {delta} |")
     rows += ["", "Each variant changes one choice back to the paper's, everything else as the "
-             "project's defaults, on every training run; its JSON is in `docs/results/`. The "
-             "privileged row is the ablation in Table 1 (the planner given the truth)."]
+             "project's defaults; the change is against the project's defaults on the same "
+             "training runs and the same episodes (Table 1's, exact perception unless the row "
+             "says otherwise). Its JSON is "
+             "`docs/results/<variant>.json`; `privileged` is the ablation row of Table 1 (the "
+             "planner given the truth)."]
     return "\n".join(rows)
 
 

@@ -23,6 +23,7 @@ ev ties_to_pi_star "${runs[@]}" --set planner.break_ties_by_progress=false
 for v in penalty_phase_episode single_gamma; do
   if [ -f "models/variants/$v/runs.json" ]; then ev "$v" --runs "models/variants/$v"; fi
 done
+ev speed_noise_0.5_consistency "${runs[@]}" --set perception.speed_noise_std_mps=0.5 --set belief.update=consistency
 for s in 0.25 0.5 1.0; do ev "speed_noise_$s" "${runs[@]}" --privileged --set "perception.speed_noise_std_mps=$s"; done
 for s in 0.5 1.0; do ev "position_noise_$s" "${runs[@]}" --privileged --set "perception.position_noise_std_m=$s"; done
 ev more_targets "${runs[@]}" --privileged --set targets.count=12
