@@ -31,7 +31,9 @@ random-weight policies written to a temporary directory; the weights change the 
 how often the belief's support is enumerated, not the machinery's cost per message).
 
 Prints a table, then one JSON line with lockstep_decisions_per_s, obs_to_cmd_p99_ms,
-realtime_jitter_p99_ms, stack_first_command_s, launch_first_command_s (and more).
+realtime_jitter_p99_ms, stack_episode0_s and launch_episode0_s (start to episode 0 driven by
+the planner's commands, from the run's own output), stack_first_command_s and
+launch_first_command_s (start to the first command at an outside probe; and more).
 """
 
 from __future__ import annotations
@@ -40,6 +42,7 @@ import argparse
 import contextlib
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -251,11 +254,17 @@ def _session_alive(sid: int) -> list[str]:
     return out
 
 
+EPISODE0 = re.compile(rb"^episode +0 .* fallback 0 ", re.M)
+
+
 def time_to_first_command(argv: list[str], env: dict[str, str], domain: int, cwd: Path,
-                          log: Path, timeout_s: float) -> float | None:
-    """Seconds from starting ``argv`` (in its own session) to the first /planner/command at a
-    probe that was up before it; None if none came within ``timeout_s``. The run is then
-    stopped with SIGINT to its group (SIGKILL after 20 s) and checked to leave nothing."""
+                          log: Path, timeout_s: float) -> tuple[float | None, float | None]:
+    """Seconds from starting ``argv`` (in its own session) to (a) the first /planner/command at
+    a probe that was up before it, and (b) the run's own line for episode 0 driven without a
+    fallback decision (every command of it reached the sim: an upper bound of the sim's first
+    command that no outside participant's discovery delays); None if it did not come within
+    ``timeout_s``. The run is then stopped with SIGINT to its group (SIGKILL after 20 s) and
+    checked to leave nothing."""
     probe = CommandProbe(domain)
     try:
         probe.spin(0.3)             # the probe's own participant is not the stack's start-up
@@ -265,9 +274,12 @@ def time_to_first_command(argv: list[str], env: dict[str, str], domain: int, cwd
                                     stdout=out, stderr=subprocess.STDOUT,
                                     start_new_session=True, preexec_fn=_reset_sigint)
         try:
-            while (probe.first is None and proc.poll() is None
+            episode0: float | None = None
+            while ((probe.first is None or episode0 is None) and proc.poll() is None
                    and time.monotonic() - t0 < timeout_s):
                 probe.executor.spin_once(timeout_sec=0.01)
+                if episode0 is None and EPISODE0.search(log.read_bytes()):
+                    episode0 = time.monotonic()
             first = probe.first
         finally:
             with contextlib.suppress(ProcessLookupError):
@@ -293,8 +305,8 @@ def time_to_first_command(argv: list[str], env: dict[str, str], domain: int, cwd
         print(f"no /planner/command within {timeout_s:g} s of starting {' '.join(argv[:3])}; "
               f"last lines of {log}:\n{log.read_text(errors='replace')[-2000:]}",
               file=sys.stderr)
-        return None
-    return first - t0
+        return None, None if episode0 is None else episode0 - t0
+    return first - t0, None if episode0 is None else episode0 - t0
 
 
 def launch_venv(path: Path) -> tuple[Path | None, str]:
@@ -338,7 +350,8 @@ def launch_env(venv: Path, domain: int, log_dir: Path) -> dict[str, str]:
 def startup(args: argparse.Namespace) -> dict[str, Any]:
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     root = Path(args.log_dir) / "startup"
-    out: dict[str, Any] = {"stack": [], "launch": [], "launch_note": ""}
+    out: dict[str, Any] = {"stack": [], "launch": [], "stack_episode0": [],
+                           "launch_episode0": [], "launch_note": ""}
     stack_bin = Path(sys.executable).parent / "contingency-stack"
     domain = args.domain + 2
     for i in range(args.startup_runs):
@@ -347,11 +360,13 @@ def startup(args: argparse.Namespace) -> dict[str, Any]:
         env = {k: v for k, v in os.environ.items() if k != "ROS_DOMAIN_ID"}
         env.update(ROS_LOG_DIR=str(d / "ros"), PYTHONUNBUFFERED="1")
         argv = [str(stack_bin), "--episodes", "0", "--domain-id", str(domain + i),
-                "--log-dir", str(d / "nodes"), "--quiet"]
+                "--log-dir", str(d / "nodes")]
         if args.models is not None:
             argv += ["--models", str(args.models)]
-        out["stack"].append(time_to_first_command(argv, env, domain + i, d, d / "out.log",
-                                                  args.startup_timeout))
+        probe_s, episode0_s = time_to_first_command(argv, env, domain + i, d, d / "out.log",
+                                                    args.startup_timeout)
+        out["stack"].append(probe_s)
+        out["stack_episode0"].append(episode0_s)
     venv, note = launch_venv(args.launch_venv)
     out["launch_note"] = note
     if venv is None:
@@ -362,9 +377,11 @@ def startup(args: argparse.Namespace) -> dict[str, Any]:
         d = root / f"launch{i}"
         d.mkdir(parents=True, exist_ok=True)
         argv = [str(venv / "bin" / "ros2"), "launch", "contingency_ros", "contingency.launch.py"]
-        out["launch"].append(time_to_first_command(
+        probe_s, episode0_s = time_to_first_command(
             argv, launch_env(venv, domain + i, d / "ros"), domain + i, d, d / "out.log",
-            args.startup_timeout))
+            args.startup_timeout)
+        out["launch"].append(probe_s)
+        out["launch_episode0"].append(episode0_s)
     return out
 
 
@@ -393,7 +410,8 @@ def main() -> int:
     ls = lockstep(args)
     rt = realtime(args)
     su: dict[str, Any] = (startup(args) if args.startup_runs > 0 else
-                          {"stack": [], "launch": [], "launch_note": "not measured"})
+                          {"stack": [], "launch": [], "stack_episode0": [],
+                           "launch_episode0": [], "launch_note": "not measured"})
     lat, late, arr = ls["latency_ms"], rt["lateness_ms"], rt["jitter_ms"]
 
     def pct(a: np.ndarray, q: float) -> float:
@@ -428,10 +446,14 @@ def main() -> int:
         *[(f"  idle {k}", f"{v:.1f}", "") for k, v in rt["idle_cpu"].items()],
         ("lockstep CPU, all nodes (% of a core)", f"{sum(ls['cpu'].values()):.1f}", ""),
         *[(f"  lockstep {k}", f"{v:.1f}", "") for k, v in ls["cpu"].items()],
-        ("start -> first command, contingency-stack (s)", startup_cell(su["stack"]),
-         TARGETS["first_command_s"]),
-        ("start -> first command, ros2 launch (s)", startup_cell(su["launch"]),
-         TARGETS["first_command_s"]),
+        ("start -> episode 0 driven by commands, contingency-stack (s)",
+         startup_cell(su["stack_episode0"]), TARGETS["first_command_s"]),
+        ("start -> episode 0 driven by commands, ros2 launch (s)",
+         startup_cell(su["launch_episode0"]), TARGETS["first_command_s"]),
+        ("  start -> first command at an outside probe, contingency-stack (s)",
+         startup_cell(su["stack"]), ""),
+        ("  start -> first command at an outside probe, ros2 launch (s)",
+         startup_cell(su["launch"]), ""),
     ]
     load = os.getloadavg()[0]
     print(f"ROS 2 loop, {os.cpu_count()} cores (load average {load:.2f} before the run), "
@@ -452,6 +474,8 @@ def main() -> int:
         "idle_cpu_percent": round(sum(rt["idle_cpu"].values()), 2),
         "lockstep_fallback_decisions": ls["fallback_decisions"],
         "realtime_late_commands": rt["late_commands"],
+        "stack_episode0_s": median(su["stack_episode0"]),
+        "launch_episode0_s": median(su["launch_episode0"]),
         "stack_first_command_s": median(su["stack"]),
         "launch_first_command_s": median(su["launch"]),
         "stack_first_command_runs_s": [None if r is None else round(r, 3) for r in su["stack"]],
