@@ -2,7 +2,7 @@
 <?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
 <package format="3">
   <name>contingency_msgs</name>
-  <version>0.1.0</version>
+  <version>0.3.0</version>
   <description>Messages of the contingency_ros stack: the scene the planner may perceive
     (PerceivedScene, PerceivedTarget), the simulator's hidden ground truth (GroundTruth,
     TargetTruth) for recording and evaluation, the episode events (EpisodeEvent), the policies'
