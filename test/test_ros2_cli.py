@@ -56,11 +56,12 @@ KIT_INSTALL = _find_kit()
 TEST_VENV = REPO / ".venv" / "ros2cli-test-venv"
 DOMAINS = {"pkg": 181, "run": 182, "launch_done": 183, "launch_ctrl_c": 184, "launch_bad": 185,
            "launch_early_ctrl_c": 186}
-NODES = ("sim_node", "policy_node", "planner_node", "recorder_node", "stack_summary")
+NODES = ("sim_node", "policy_node", "planner_node", "recorder_node", "stack_summary", "viewer_node")
 # What goes into the test venv: a change to any of these reinstalls the package.
 INSTALLED = ("setup.py", "setup.cfg", "package.xml", "resource", "launch", "config", "models",
              "scripts/nodes", "scripts/install.sh", "scripts/build_msgs.sh", "contingency_msgs",
-             "contingency_ros", "sim_node", "policy_nodes", "planner_node", "recorder_node")
+             "contingency_ros", "sim_node", "policy_nodes", "planner_node", "recorder_node",
+             "viewer_node")
 STOP_DEADLINE_S = 15.0
 
 
@@ -603,9 +604,11 @@ def test_ros2_param_set_swaps_a_checkpoint_while_driving(run_stack: RunStack) ->
     said = bad.stdout + bad.stderr
     assert re.search(r"Setting parameter failed: checkpoint '.*no_such_policy' not found", said), (
         said)
+    run_stack.check()                  # the refusal left the node running
     got = ros2_retrying(tools, env, "param", "get", "--no-daemon", "/policy_pi1", "checkpoint",
-                        until="String value")
-    assert "String value is: models/pi1" in got.stdout, got.stdout + got.stderr
+                        until="String value", tries=20)
+    assert "String value is: models/pi1" in got.stdout, (got.stdout + got.stderr,
+                                                         run_stack.logs())
     # The refused file changed nothing: pi1 still serves the new weights, and the stack drives.
     assert run_stack.probe.wait(lambda: m.decision_count >= count + 20, 30.0, run_stack.check)
     assert pi1_digest_in_decisions() == {new}

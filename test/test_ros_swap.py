@@ -132,9 +132,17 @@ def test_sigkill_pi1_then_start_another_with_other_weights(stack: Stack) -> None
     # The planner's latched policy list may still be in flight: wait for it, with a deadline.
     assert stack.probe.wait(lambda: stack.digest("pi1") == new, 10.0, stack.check), \
         (stack.digest("pi1"), new)
+    def planned_with_new(d: dict) -> bool:
+        return {p["name"]: p["weights_sha256"] for p in d["policies"]}.get("pi1") == new
+
+    # Decisions planned before the planner mirrored the new weights may still be in flight:
+    # once one planned with them has arrived, every later one must be too.
+    t = time.monotonic()
+    assert stack.probe.wait(lambda: any(planned_with_new(d)
+                                        for d in stack.probe.decisions_since(t)),
+                            10.0, stack.check)
     ds = stack.decisions(5, time.monotonic())
-    assert all({p["name"]: p["weights_sha256"] for p in d["policies"]}["pi1"] == new
-               for d in ds)
+    assert all(planned_with_new(d) for d in ds), [d["policies"] for d in ds]
     # Once the dead pi1 was dropped, no decision planned with its weights again (the new
     # process's liveliness comes before its description: it must not revive the old entry).
     old_digest = _digest_of(stack.models, "pi1_rbinit")
