@@ -259,6 +259,8 @@ def run_worker(spec: dict[str, Any], env: dict[str, str], netns: str | None,
     """Run one stack (``--worker SPEC``) as a child process, in ``netns`` if given; its result.
     On an interrupt or timeout the child gets SIGINT (it stops its nodes), then SIGKILL, and
     any node it had started and left is stopped by its pid."""
+    from contingency_ros.ros.processes import stop_popen
+
     work = Path(spec["work_dir"])
     spec_path = work / f"worker-{spec['mode']}.json"
     spec_path.write_text(json.dumps(spec))
@@ -274,13 +276,7 @@ def run_worker(spec: dict[str, Any], env: dict[str, str], netns: str | None,
     except subprocess.TimeoutExpired:
         raise BenchError(f"the {spec['mode']} run took over {timeout_s:g} s; log {log}") from None
     finally:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGINT)
-            try:
-                proc.wait(timeout=WORKER_STOP_S)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
+        stop_popen(proc, WORKER_STOP_S)
         pids_file = Path(spec["pids_file"])
         if pids_file.exists():
             stop_pids([p for p in json.loads(pids_file.read_text()) if _alive(p)])
@@ -586,11 +582,9 @@ def report(args: argparse.Namespace, out: dict[str, Any], leftover: list[str],
     ]
     print(f"stack across {len(HOSTS)} network namespaces ({args.discovery} discovery, domain "
           f"{args.domain}), {os.cpu_count()} cores, load average {os.getloadavg()[0]:.2f}")
-    width = max(len(r[0]) for r in rows)
-    print(f"| {'measure':{width}s} | value | target |")
-    print(f"|{'-' * (width + 2)}|------:|--------|")
-    for name, value, target in rows:
-        print(f"| {name:{width}s} | {value} | {target} |")
+    from ros_loop import print_table
+
+    print_table(rows)
     print("files per host (outside log/ and bags/): " + "; ".join(
         f"{h}: {', '.join(f) or '-'}" for h, f in out["files"].items()))
     return summary

@@ -48,6 +48,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -385,6 +386,15 @@ def startup(args: argparse.Namespace) -> dict[str, Any]:
     return out
 
 
+def print_table(rows: Sequence[tuple[str, str, str]]) -> None:
+    """The benchmarks' Markdown table: measure, value, target."""
+    width = max(len(r[0]) for r in rows)
+    print(f"| {'measure':{width}s} | value | target |")
+    print(f"|{'-' * (width + 2)}|------:|--------|")
+    for name, value, target in rows:
+        print(f"| {name:{width}s} | {value} | {target} |")
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -458,11 +468,7 @@ def main() -> int:
     load = os.getloadavg()[0]
     print(f"ROS 2 loop, {os.cpu_count()} cores (load average {load:.2f} before the run), "
           f"models {args.models}")
-    width = max(len(r[0]) for r in rows)
-    print(f"| {'measure':{width}s} | value | target |")
-    print(f"|{'-' * (width + 2)}|------:|--------|")
-    for name, value, target in rows:
-        print(f"| {name:{width}s} | {value} | {target} |")
+    print_table(rows)
     if su["launch_note"]:
         print(f"ros2 launch from {args.launch_venv}: {su['launch_note']}")
     print(json.dumps({

@@ -21,7 +21,7 @@ Example (the packaged cooperative model, then an earlier model with a shorter tr
 
     .venv/bin/python scripts/rescue_analysis.py --json docs/results/rescue/current.json
     .venv/bin/python scripts/rescue_analysis.py \\
-        --scenario docs/results/rescue/session4_model/left_turn.yaml \\
+        --scenario docs/results/rescue/earlier_model/left_turn.yaml \\
         --set targets.cooperative.ego_trigger_distance_m=25 \\
         --set targets.cooperative.yield_speed_mps=4 --json /tmp/trigger25.json
 

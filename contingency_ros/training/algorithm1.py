@@ -67,7 +67,7 @@ class TrainConfig:
     gamma: float = field(default=0.95, metadata=_h("discount factor of pi*"))
     contingency_gamma: float = field(default=0.99, metadata=_h(
         "discount factor of the contingency policies: R_pen arrives only at an episode's end, "
-        "so a short horizon lets them escape it by never finishing (see docs/results.md)"))
+        "so a short horizon lets them escape it by never finishing (docs/deviations.md)"))
     target_update_every: int = field(default=250, metadata=_h(
         "gradient updates between target-network copies"))
     max_grad_norm: float = field(default=10.0, metadata=_h("gradient norm clip"))
@@ -81,8 +81,7 @@ class TrainConfig:
     delta: float = field(default=0.1, metadata=_h("trajectory penalty offset delta (eq. 4)"))
     penalty_bins: int = field(default=10, metadata=_h(
         "histogram cells of the ego-speed density over [0, v_max] (10: cells of 0.9 m/s; "
-        "3, the earlier default, makes being different mean another speed regime: slow, "
-        "moderate, fast; docs/results.md compares them)"))
+        "3 makes being different mean another speed regime: slow, moderate, fast)"))
     penalty_phase: str = field(default="approach", metadata=_h(
         "which ego speeds phi counts: 'approach' (only while the ego has not passed the "
         "intersection, for pi1 and for pi*'s reference samples alike: the part of the drive a "
