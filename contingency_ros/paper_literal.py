@@ -7,6 +7,8 @@ Training (Lecerf et al., §4 and appendix A):
 - phi counts the ego's speed over the whole episode (the project: over the approach only);
 - one discount factor for every learner (the project: a longer one for the contingency
   learners, whose penalty arrives only at an episode's end);
+- one contingency policy, learned without and with replay-buffer initialisation (the project
+  adds a second one with initialisation, pi2_rbinit);
 - the final weights are kept (the project: the checkpoint selected on held-out
   training-distribution episodes).
 
@@ -32,7 +34,11 @@ SCENARIO_OVERRIDES = (
 )
 
 
+PAPER_CONTINGENCY = ("pi1", "pi1_rbinit")   # one contingency policy, without and with init.
+
+
 def training_config(config: TrainConfig) -> TrainConfig:
     """``config`` with the paper's training choices."""
-    return dataclasses.replace(config, penalty_phase="episode",
+    contingency = tuple(c for c in config.contingency if c in PAPER_CONTINGENCY)
+    return dataclasses.replace(config, penalty_phase="episode", contingency=contingency,
                                contingency_gamma=config.gamma, selection_every=0)

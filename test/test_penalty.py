@@ -97,7 +97,7 @@ class StepRecord:
     ended: np.ndarray               # indices of the episodes that ended with this step
     stored_reward: np.ndarray | None = None
     episodes_before: int = 0        # len(trainer.episodes) when the transitions were stored
-    reference_speeds: np.ndarray | None = None
+    reference_speeds: list[np.ndarray] | None = None   # of each learner R_pen refers to
     trajectories: list[np.ndarray] = field(default_factory=list)   # ego speeds of ended episodes
 
 
@@ -151,16 +151,19 @@ def instrumented_run(scenario: Scenario, config: TrainConfig) -> tuple[Contingen
             assert rec.actor == _name
             rec.stored_reward = np.asarray(args[2], dtype=np.float32).copy()
             rec.episodes_before = len(trainer.episodes)
-            ref = trainer.reference.buffer
-            idx = ref.latest(len(ref))
-            if approach_only:
-                progress_s = (ref.obs[idx, 0].astype(np.float64)
-                              * scenario.observation.ego_progress_scale_m
-                              + trainer.sim.path.conflict_s_m)
-                idx = idx[progress_s < exit_s - 1e-4]
-            idx = idx[:config.reference_samples]
-            rec.reference_speeds = (ref.obs[idx, 1].astype(np.float64)
-                                    * scenario.observation.speed_scale_mps)
+            rec.reference_speeds = []
+            spec = trainer.actors[trainer.index[_name]].spec
+            for r in spec.references or ("pi_star",):
+                ref = trainer.actors[trainer.index[r]].learner.buffer
+                idx = ref.latest(len(ref))
+                if approach_only:
+                    progress_s = (ref.obs[idx, 0].astype(np.float64)
+                                  * scenario.observation.ego_progress_scale_m
+                                  + trainer.sim.path.conflict_s_m)
+                    idx = idx[progress_s < exit_s - 1e-4]
+                idx = idx[:config.reference_samples]
+                rec.reference_speeds.append(ref.obs[idx, 1].astype(np.float64)
+                                            * scenario.observation.speed_scale_mps)
             _real(*args)
 
         buf.add = add  # type: ignore[method-assign, assignment]
@@ -186,7 +189,7 @@ def test_trainer_penalises_only_the_last_transition_of_contingency_episodes(
         tiny_run: tuple[ContingencyTrainer, list[StepRecord]]) -> None:
     trainer, records = tiny_run
     pen = trainer.penalty
-    seen: dict[str, int] = {"pi_star": 0, "pi1": 0, "pi1_rbinit": 0}
+    seen: dict[str, int] = {"pi_star": 0, "pi1": 0, "pi1_rbinit": 0, "pi2_rbinit": 0}
     for rec in records:
         assert rec.stored_reward is not None
         running = np.setdiff1d(np.arange(rec.env_reward.size), rec.ended)
@@ -205,9 +208,11 @@ def test_trainer_penalises_only_the_last_transition_of_contingency_episodes(
                 assert log.penalty == pytest.approx(pen.reward(log.metric), rel=1e-9)
                 assert log.penalty < 0
                 assert added == pytest.approx(log.penalty, abs=1e-5)   # r_T + R_pen
-            # M of eq. 3 between this episode's ego speeds and pi*'s latest buffer samples.
+            # M of eq. 3 between this episode's ego speeds and pi*'s latest buffer samples;
+            # for pi2_rbinit, the distance to the nearer of pi*'s and pi1_rbinit's.
             assert rec.reference_speeds is not None
-            expected = pen.metric(rec.trajectories[j], rec.reference_speeds)
+            assert len(rec.reference_speeds) == (2 if rec.actor == "pi2_rbinit" else 1)
+            expected = min(pen.metric(rec.trajectories[j], r) for r in rec.reference_speeds)
             assert log.metric == pytest.approx(expected, abs=1e-9), (rec.actor, j)
     assert min(seen.values()) >= 5, seen
 
@@ -246,5 +251,8 @@ def test_learners_alternate_and_contingency_starts_when_pi_star_buffer_is_full(
     both = order[first:first + 3 * (star_steps - cap // envs)]
     assert both == ["pi1", "pi1_rbinit", "pi_star"] * (len(both) // 3)   # one decision each
     assert order.count("pi_star") == star_steps
-    assert order.count("pi1") == order.count("pi1_rbinit") == (
+    assert order.count("pi1") == order.count("pi1_rbinit") == order.count("pi2_rbinit") == (
         trainer.config.contingency_steps // envs)
+    # pi2_rbinit refers to pi1_rbinit: it starts once pi1_rbinit has taken all its steps.
+    last = len(order) - 1 - order[::-1].index("pi1_rbinit")
+    assert order.index("pi2_rbinit") > last

@@ -271,7 +271,7 @@ def test_trainer_from_buffer_episodes_start_with_the_credited_score(
     ended = rbinit_run["ended_starts"]
     starts = {d["start"] for d in rbinit_run["draws"]}
     assert len(ended) == len(trainer.episodes)
-    counts = {"pi_star": [0, 0], "pi1": [0, 0], "pi1_rbinit": [0, 0]}
+    counts = {"pi_star": [0, 0], "pi1": [0, 0], "pi1_rbinit": [0, 0], "pi2_rbinit": [0, 0]}
     for e, (name, di0, score0) in zip(trainer.episodes, ended, strict=True):
         assert e.policy == name
         counts[name][int(e.from_buffer)] += 1
@@ -283,7 +283,10 @@ def test_trainer_from_buffer_episodes_start_with_the_credited_score(
         own = -0.1 * (e.decisions - di0) + (-4.9 if e.collided else 0.0)
         assert e.score == pytest.approx(score0 + own, abs=1e-5), e
     assert counts["pi_star"][1] == 0 and counts["pi1"][1] == 0, counts   # never from the buffer
-    assert counts["pi1_rbinit"][0] > 0 and counts["pi1_rbinit"][1] > 0, counts
-    in_progress = int(trainer.actors[2].from_buffer.sum())
-    assert counts["pi1_rbinit"][1] + in_progress == len(rbinit_run["draws"])
+    for name in ("pi1_rbinit", "pi2_rbinit"):          # both start some episodes from pi*'s
+        assert counts[name][0] > 0 and counts[name][1] > 0, counts
+    in_progress = sum(int(trainer.actors[trainer.index[name]].from_buffer.sum())
+                      for name in ("pi1_rbinit", "pi2_rbinit"))
+    assert (counts["pi1_rbinit"][1] + counts["pi2_rbinit"][1] + in_progress
+            == len(rbinit_run["draws"]))
     assert any(score0 < 0 for name, di0, score0 in ended if name == "pi1_rbinit")

@@ -22,7 +22,7 @@ from contingency_ros.training.selection import FINAL_WEIGHTS, CheckpointSelector
 TINY = TrainConfig(seed=1, total_steps=300, contingency_steps=400, buffer_capacity=200,
                    learning_starts=64, batch_size=32, envs_per_policy=4, hidden_sizes=(16,),
                    target_update_every=20, selection_every=40, selection_episodes=24)
-NAMES = ("pi_star", "pi1", "pi1_rbinit")
+NAMES = ("pi_star", "pi1", "pi1_rbinit", "pi2_rbinit")
 
 
 def constant_q(sim: Simulator, action: int):  # type: ignore[no-untyped-def]
@@ -55,6 +55,15 @@ def test_selector_drives_only_aggressive_traffic_and_keeps_the_best(sim: Simulat
     ev = sel.evaluate("pi1", 0, constant_q(sim, brake), flats[brake], ref)
     assert 0 < ev.avg_metric <= 2 and ev.objective == pytest.approx(
         ev.avg_score - 3.0 / (ev.avg_metric + 0.1), abs=0.5)    # mean of R_pen, not R_pen of mean
+    # With two references M is the distance to the nearer one: a reference at the policy's
+    # own speeds makes M 0 whatever the other.
+    _, _, counts = sel.rollout(constant_q(sim, brake))
+    own = penalty.density_of_counts(counts.sum(axis=0))
+    two = sel.evaluate("pi2_rbinit", 0, constant_q(sim, brake), flats[brake], [ref, own])
+    assert two.avg_metric is not None and two.avg_metric < ev.avg_metric
+    far = sel.evaluate("pi2_rbinit", 1, constant_q(sim, brake), flats[brake], [ref, ref])
+    assert far.avg_metric == pytest.approx(ev.avg_metric) and far.objective == pytest.approx(
+        ev.objective)
 
 
 @pytest.fixture(scope="module")
@@ -76,6 +85,9 @@ def test_contingency_learners_are_judged_only_against_the_final_reference(
     # pi1 trains in lockstep with pi* from pi*'s buffer being full (200 transitions) on, so
     # when pi* is done pi1 has about 100: no earlier evaluation of it counts.
     assert by["pi1"] and by["pi1"][0] >= 300 - 200 - 4 and by["pi1"][-1] == 400
+    # pi2_rbinit starts once pi1_rbinit has finished: every evaluation of it counts, the first
+    # once it has been updated (learning_starts = 64 transitions).
+    assert by["pi2_rbinit"][0] == 64 and by["pi2_rbinit"][-1] == 400
 
 
 def test_shipped_weights_are_the_selected_checkpoint_and_final_ones_lie_beside(
@@ -107,7 +119,7 @@ def test_several_runs_two_processes_each_in_its_own_directory(
                          "--selection-every", "40", "--selection-episodes", "8"])
     assert rc == 0
     text = capsys.readouterr().out
-    assert "4 task(s) on 2 process(es)" in text
+    assert "4 task(s) on 2 process(es)" in text        # per run: pi1; pi1_rbinit + pi2_rbinit
     for s in (4, 5):
         run = out / f"seed{s}"
         for name in NAMES:
@@ -130,6 +142,7 @@ def test_paper_literal_training_keeps_final_weights(tmp_path: Path) -> None:
     assert rc == 0
     meta = json.loads((out / "pi1.json").read_text())
     t = meta["training"]
+    assert t["contingency"] == ["pi1", "pi1_rbinit"] and not (out / "pi2_rbinit.json").exists()
     assert (t["penalty_phase"], t["selection_every"]) == ("episode", 0)
     assert t["contingency_gamma"] == t["gamma"]
     assert "selection" not in meta and not (out / FINAL_WEIGHTS).exists()

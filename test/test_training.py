@@ -30,7 +30,7 @@ from contingency_ros.training.curves import plot_curves, read_curves
 TINY = TrainConfig(seed=1, total_steps=300, contingency_steps=200, buffer_capacity=200,
                    learning_starts=64, batch_size=32, envs_per_policy=4, hidden_sizes=(16,),
                    target_update_every=20)
-NAMES = ("pi_star", "pi1", "pi1_rbinit")
+NAMES = ("pi_star", "pi1", "pi1_rbinit", "pi2_rbinit")
 
 
 @pytest.fixture(scope="module")
@@ -113,7 +113,7 @@ def test_step_budgets(
         tiny_run: tuple[ContingencyTrainer, Path]) -> None:
     trainer, _ = tiny_run
     steps = {a.spec.name: a.steps for a in trainer.actors}
-    assert steps == {"pi_star": 300, "pi1": 200, "pi1_rbinit": 200}
+    assert steps == {"pi_star": 300, "pi1": 200, "pi1_rbinit": 200, "pi2_rbinit": 200}
     star = trainer.actors[0].learner.buffer
     assert star.full and star.added == 300
     for a in trainer.actors[1:]:
@@ -130,6 +130,7 @@ BAD_VALUES = [
     ("delta", -0.1), ("beta", -0.1), ("beta", 1.5), ("reference_samples", 0),
     ("hidden_sizes", ()), ("hidden_sizes", (16, 0)),
     ("contingency", ("pi2",)), ("contingency", ("pi1", "pi1")),
+    ("contingency", ("pi1", "pi2_rbinit")),       # pi2_rbinit refers to pi1_rbinit
 ]
 
 
@@ -170,7 +171,8 @@ def test_train_config_defaults_are_the_papers() -> None:
 def test_run_training_writes_checkpoints_and_curves(
         scenario: Scenario, tiny_run: tuple[ContingencyTrainer, Path]) -> None:
     trainer, out = tiny_run
-    roles = {"pi_star": "optimal", "pi1": "contingency", "pi1_rbinit": "contingency"}
+    roles = {"pi_star": "optimal", "pi1": "contingency", "pi1_rbinit": "contingency",
+             "pi2_rbinit": "contingency"}
     for actor in trainer.actors:
         name = actor.spec.name
         ckpt = load_checkpoint(out / f"{name}.safetensors", scenario)
@@ -236,3 +238,28 @@ def test_train_cli_refuses_bad_option(tmp_path: Path, capsys: pytest.CaptureFixt
     err = capsys.readouterr().err
     assert "gamma" in err and "Traceback" not in err
     assert not (tmp_path / "never").exists()
+
+
+def test_a_learner_is_the_same_whether_or_not_a_later_one_trains_after_it(
+        scenario: Scenario) -> None:
+    """pi2_rbinit starts once pi1_rbinit has finished and draws from its own generators: pi*
+    and pi1_rbinit come out identical without it, which lets runs keep their earlier policies
+    and the processes of a run split its learners."""
+    def weights(contingency: tuple[str, ...]) -> dict[str, dict[str, torch.Tensor]]:
+        trainer = ContingencyTrainer(scenario, dataclasses.replace(TINY, contingency=contingency))
+        trainer.train()
+        return {a.spec.name: a.learner.online.state_dict() for a in trainer.actors}
+    alone, with_second = weights(("pi1_rbinit",)), weights(("pi1_rbinit", "pi2_rbinit"))
+    for name in ("pi_star", "pi1_rbinit"):
+        for k, v in alone[name].items():
+            assert torch.equal(v, with_second[name][k]), (name, k)
+    assert not all(torch.equal(v, with_second["pi2_rbinit"][k])
+                   for k, v in with_second["pi1_rbinit"].items())
+
+
+def test_contingency_learners_split_into_groups_that_train_apart() -> None:
+    from contingency_ros.cli.train import task_groups
+    assert task_groups(("pi1", "pi1_rbinit", "pi2_rbinit")) == [("pi1",),
+                                                                 ("pi1_rbinit", "pi2_rbinit")]
+    assert task_groups(("pi1", "pi1_rbinit")) == [("pi1",), ("pi1_rbinit",)]
+    assert task_groups(()) == []

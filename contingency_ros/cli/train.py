@@ -1,28 +1,34 @@
-"""contingency-train: learn pi*, pi1 and pi1 with replay-buffer initialisation (Algorithm 1).
+"""contingency-train: learn pi*, pi1, pi1 with replay-buffer initialisation and a second
+contingency policy with it, pi2_rbinit (Algorithm 1).
 
 Double DQN with a target network and a replay buffer per policy; the learners alternate episodes
 on the training distribution (every target aggressive), one batched decision of --envs-per-policy
-environments each in turn. The contingency learners start when
-pi*'s buffer is full and receive the trajectory penalty R_pen = -alpha / (M + delta) on their
-last transition; pi1_rbinit starts a share beta of its episodes from states of pi*'s buffer.
+environments each in turn. pi1 and pi1_rbinit start when pi*'s buffer is full and receive the
+trajectory penalty R_pen = -alpha / (M + delta) on their last transition, M the distance of the
+episode's ego-speed density to pi*'s; pi1_rbinit starts a share beta of its episodes from states
+of pi*'s buffer. pi2_rbinit, initialised the same way, starts once pi1_rbinit has finished and
+its M is the distance to the nearer of pi* and pi1_rbinit: a contingency for the states both
+drive into (more than one contingency policy, each with a penalty against the others).
 
 Model selection uses the training distribution only. Every --selection-every transitions of a
 learner, its greedy policy drives --selection-episodes held-out episodes with every target
 aggressive (drawn once from the training seed, a stream no training environment uses), and the
 learner keeps the weights with the best mean of its own objective: pi*, the score R; a
-contingency learner, R + R_pen against pi*'s latest buffer samples, evaluated only once pi* has
-finished (before, the reference moves and objectives are not comparable). Mixed traffic, the
+contingency learner, R + R_pen against its references' latest buffer samples (pi*'s; for
+pi2_rbinit the nearer of pi*'s and pi1_rbinit's), evaluated only once those have finished
+(before, the reference moves and objectives are not comparable). Mixed traffic, the
 evaluation distribution, is never looked at; nor is any other choice (steps, hyper-parameters)
 made on it. The selected weights ship; the final ones go to <out>/final/; every evaluation is in
 <out>/selection.csv. --selection-every 0 (and --paper-literal) keeps the final weights.
 
 --seeds S... trains one independent run per seed into <out>/seed<S>/, each in the layout of
-models/. With --jobs 2 or more, each run's two contingency learners train in two processes,
-each beside its own copy of pi*: pi*'s experience never depends on theirs, so both copies are
-identical bit for bit (checked through the weights digest) and the result is that of one joint
-run; --jobs processes work at a time over every run's tasks.
+models/. With --jobs 2 or more, a run's contingency learners train in separate processes, each
+beside its own copy of pi* (pi1 in one; pi1_rbinit, then pi2_rbinit, which refers to it, in the
+other): pi*'s experience never depends on theirs, so the copies are identical bit for bit
+(checked through the weights digest) and the result is that of one joint run; --jobs processes
+work at a time over every run's tasks, the longest first.
 
-Writes <out>/{pi_star,pi1,pi1_rbinit}.{safetensors,json}, final/, selection.csv,
+Writes <out>/{pi_star,pi1,pi1_rbinit,pi2_rbinit}.{safetensors,json}, final/, selection.csv,
 training_curves.csv and training_curves.png (the paper's Fig. 3).
 """
 
@@ -48,7 +54,7 @@ from tqdm import tqdm
 
 from .. import paper_literal
 from ..scenario import Scenario, ScenarioError, load_scenario
-from ..training.algorithm1 import TrainConfig, run_training
+from ..training.algorithm1 import LEARNER_REFERENCES, TrainConfig, run_training
 from ..training.curves import plot_curves
 from ..training.selection import FINAL_WEIGHTS
 
@@ -130,12 +136,27 @@ class _Run:
     owners: dict[str, int]     # policy -> index of the task whose checkpoint ships
 
 
+def task_groups(contingency: Sequence[str]) -> list[tuple[str, ...]]:
+    """The contingency learners split into groups that can train apart, each beside its own
+    pi*: a learner that refers to another contingency learner goes with it."""
+    groups: list[list[str]] = []
+    for c in contingency:
+        home = next((g for g in groups if any(r in g for r in LEARNER_REFERENCES[c])), None)
+        if home is None:
+            groups.append([c])
+        else:
+            home.append(c)
+    return [tuple(g) for g in groups]
+
+
 def _plan_run(config: TrainConfig, out: Path, split: bool) -> _Run:
-    """One training run: one task, or two (one per contingency learner, each beside pi*)."""
-    if split:
-        configs = [dataclasses.replace(config, contingency=(c,)) for c in config.contingency]
+    """One training run: one task, or one per group of contingency learners (each beside its
+    own pi*)."""
+    groups = task_groups(config.contingency)
+    if split and len(groups) > 1:
+        configs = [dataclasses.replace(config, contingency=g) for g in groups]
         tasks = tuple(_Task(config.seed, c, out / f".job{j}") for j, c in enumerate(configs))
-        owners = {"pi_star": 0, config.contingency[0]: 0, config.contingency[1]: 1}
+        owners = {"pi_star": 0} | {c: j for j, g in enumerate(groups) for c in g}
     else:
         tasks = (_Task(config.seed, config, out),)
         owners = dict.fromkeys(["pi_star", *config.contingency], 0)
@@ -154,9 +175,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                          "layout of models/ (instead of --seed)")
     ap.add_argument("--scenario", type=Path, default=None, help="scenario YAML (default packaged)")
     ap.add_argument("--jobs", type=int, default=min(2, os.cpu_count() or 1),
-                    help="processes at a time (default: up to 2). With 2 or more, each run's "
-                         "two contingency learners train in separate processes, each beside "
-                         "its own pi*")
+                    help="processes at a time (default: up to 2). With 2 or more, a run's "
+                         "contingency learners train in separate processes (pi1_rbinit and "
+                         "pi2_rbinit together), each beside its own pi*")
     ap.add_argument("--paper-literal", action="store_true",
                     help="the paper's training choices where the defaults differ: phi over the "
                          "whole episode, the contingency learners' gamma = --gamma, the final "
@@ -180,11 +201,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"contingency-train: {exc}", file=sys.stderr)
         return 2
     names = ["pi_star", *base.contingency]
-    split = args.jobs >= 2 and len(base.contingency) == 2
+    split = args.jobs >= 2
     runs = [_plan_run(dataclasses.replace(base, seed=s),
                       args.out / f"seed{s}" if args.seeds is not None else args.out, split)
             for s in seeds]
-    tasks = [t for r in runs for t in r.tasks]
+    # The longest tasks first, so that the processes finish together.
+    tasks = sorted((t for r in runs for t in r.tasks),
+                   key=lambda t: -len(t.config.contingency))
     total = sum(t.config.total_steps + len(t.config.contingency) * t.config.contingency_steps
                 for t in tasks)
     print(f"training {', '.join(names)} (pi* {base.total_steps} steps, contingency "
@@ -208,10 +231,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                 bar.update(steps)
                 if scores and bar.n % 5000 < steps:
                     bar.set_postfix({k: f"{v:.2f}" for k, v in scores.items()})
-            results = iter([p.get() for p in pending])
+            results = {t.job_dir: p.get() for t, p in zip(tasks, pending)}
     wall_s = time.perf_counter() - t0
     for r in runs:
-        run_results = [next(results) for _ in r.tasks]
+        run_results = [results[t.job_dir] for t in r.tasks]
         if len(r.tasks) > 1:
             _merge(r.out, [t.job_dir for t in r.tasks], r.owners)
             for t in r.tasks:

@@ -1,19 +1,23 @@
 """Algorithm 1: training pi* and the contingency policies concurrently.
 
-Three Double-DQN learners share one loop: pi* (the optimal policy, the reference), pi1 (the
-contingency policy with the trajectory penalty) and pi1_rbinit (the same with replay-buffer
-initialisation, beta = 0.5). Each runs ``envs_per_policy`` environments of the training
+Double-DQN learners share one loop: pi* (the optimal policy, the reference), pi1 (the
+contingency policy with the trajectory penalty), pi1_rbinit (the same with replay-buffer
+initialisation, beta = 0.5) and pi2_rbinit, a second contingency policy with replay-buffer
+initialisation penalised against the nearest of pi* and pi1_rbinit (the paper's penalty with
+more than one reference), which starts once pi1_rbinit has finished. Each runs ``envs_per_policy`` environments of the training
 distribution (every target aggressive) in one batched simulator; the learners take turns, one
 batched decision each, so their episodes alternate as in Algorithm 1. The contingency learners
 start once pi*'s replay buffer is full. At the end of each contingency episode its last
 transition receives R_pen = -alpha / (M + delta), M the L1 distance between the ego-speed density
-of the episode and that of the last 100 samples of pi*'s buffer.
+of the episode and that of the last 100 samples of pi*'s buffer (for pi2_rbinit, the smallest such
+distance to pi*'s and pi1_rbinit's buffers).
 """
 
 from __future__ import annotations
 
 import csv
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
@@ -90,9 +94,11 @@ class TrainConfig:
         "latest pi* buffer samples standing for E[tau_pi*]"))
     beta: float = field(default=0.5, metadata=_h(
         "share of pi1_rbinit episodes started from pi*'s buffer (appendix A.2)"))
-    contingency: tuple[str, ...] = field(default=("pi1", "pi1_rbinit"), metadata=_h(
-        "contingency policies trained beside pi*: any of pi1 (no buffer init.) and pi1_rbinit; "
-        "none for pi* alone"))
+    contingency: tuple[str, ...] = field(default=("pi1", "pi1_rbinit", "pi2_rbinit"), metadata=_h(
+        "contingency policies trained beside pi*: any of pi1 (no buffer init.), pi1_rbinit and "
+        "pi2_rbinit (a second one with buffer init., penalised against the nearest of pi* and "
+        "pi1_rbinit, trained once pi1_rbinit has finished; needs pi1_rbinit); none for pi* "
+        "alone"))
     selection_every: int = field(default=10_000, metadata=_h(
         "checkpoint selection: every this many transitions of a learner, its greedy policy "
         "drives the held-out training-distribution episodes and the learner keeps its best "
@@ -128,7 +134,9 @@ class TrainConfig:
             ("selection_episodes", self.selection_episodes >= 1),
             ("hidden_sizes", len(self.hidden_sizes) >= 1 and min(self.hidden_sizes) >= 1),
             ("contingency", set(self.contingency) <= set(CONTINGENCY_LEARNERS)
-             and len(set(self.contingency)) == len(self.contingency)),
+             and len(set(self.contingency)) == len(self.contingency)
+             and all(r == "pi_star" or r in self.contingency
+                     for c in self.contingency for r in LEARNER_REFERENCES.get(c, ()))),
         ]
         for name, ok in checks:
             if not ok:
@@ -145,12 +153,21 @@ class TrainConfig:
 class LearnerSpec:
     name: str
     role: str
-    penalised: bool
     beta: float
     seed_index: int      # which child of the run's SeedSequence seeds it
+    references: tuple[str, ...] = ()   # learners whose trajectories R_pen pushes away from
+    after: str | None = None           # starts once this learner has finished (None: once
+                                       # pi*'s buffer is full)
+
+    @property
+    def penalised(self) -> bool:
+        return bool(self.references)
 
 
-CONTINGENCY_LEARNERS = ("pi1", "pi1_rbinit")
+RECENT_EPISODES = 200     # training episodes per learner the running score and success cover
+CONTINGENCY_LEARNERS = ("pi1", "pi1_rbinit", "pi2_rbinit")
+LEARNER_REFERENCES = {"pi1": ("pi_star",), "pi1_rbinit": ("pi_star",),
+                      "pi2_rbinit": ("pi_star", "pi1_rbinit")}
 PENALTY_PHASES = ("episode", "approach")
 
 
@@ -208,15 +225,21 @@ class ContingencyTrainer:
         self.sim = Simulator(scenario)
         self.penalty = TrajectoryPenalty(config.alpha, config.delta, scenario.ego.max_speed_mps,
                                          config.penalty_bins)
-        all_specs = {"pi1": LearnerSpec("pi1", "contingency", True, 0.0, 1),
-                     "pi1_rbinit": LearnerSpec("pi1_rbinit", "contingency", True, config.beta, 2)}
-        specs = [LearnerSpec("pi_star", "optimal", False, 0.0, 0)]
+        all_specs = {
+            "pi1": LearnerSpec("pi1", "contingency", 0.0, 1, LEARNER_REFERENCES["pi1"]),
+            "pi1_rbinit": LearnerSpec("pi1_rbinit", "contingency", config.beta, 2,
+                                      LEARNER_REFERENCES["pi1_rbinit"]),
+            "pi2_rbinit": LearnerSpec("pi2_rbinit", "contingency", config.beta, 4,
+                                      LEARNER_REFERENCES["pi2_rbinit"], after="pi1_rbinit")}
+        specs = [LearnerSpec("pi_star", "optimal", 0.0, 0)]
         specs += [all_specs[name] for name in config.contingency]
+        self.index = {spec.name: k for k, spec in enumerate(specs)}
         torch.manual_seed(config.seed)
         # Each learner's generators depend on the seed and its own index only: pi* is the
         # same whichever contingency learners share the run (its experience never depends on
-        # theirs), which lets them train in separate processes.
-        children = np.random.SeedSequence(config.seed).spawn(4)   # [3]: selection episodes
+        # theirs), which lets them train in separate processes; and a learner is the same
+        # whether or not later ones (pi2_rbinit) train after it.
+        children = np.random.SeedSequence(config.seed).spawn(5)   # [3]: selection episodes
         self.actors = []
         for spec in specs:
             ss = children[spec.seed_index]
@@ -227,7 +250,10 @@ class ContingencyTrainer:
                                       np.random.default_rng(ss), self.penalty,
                                       config.penalty_phase == "approach"))
         self.episodes: list[EpisodeLog] = []
-        self._reference_cache: tuple[int, np.ndarray] | None = None
+        # Each learner's latest episodes, so the progress report costs the same all along.
+        self._recent: dict[str, deque[EpisodeLog]] = {
+            spec.name: deque(maxlen=RECENT_EPISODES) for spec in specs}
+        self._reference_cache: dict[int, tuple[int, np.ndarray]] = {}
         self.selector = (CheckpointSelector(self.sim, self.penalty, config.selection_episodes,
                                             np.random.default_rng(children[3]),
                                             config.penalty_phase == "approach")
@@ -239,11 +265,13 @@ class ContingencyTrainer:
     def reference(self) -> DQNLearner:
         return self.actors[0].learner
 
-    def _reference_speeds(self) -> np.ndarray:
-        """Ego speeds of pi*'s latest buffer samples (of the approach, if phi counts only it)."""
-        buf = self.reference.buffer
-        if self._reference_cache is not None and self._reference_cache[0] == buf.added:
-            return self._reference_cache[1]
+    def _reference_speeds(self, k: int = 0) -> np.ndarray:
+        """Ego speeds of learner ``k``'s latest buffer samples (pi*'s by default; of the
+        approach, if phi counts only it)."""
+        buf = self.actors[k].learner.buffer
+        cached = self._reference_cache.get(k)
+        if cached is not None and cached[0] == buf.added:
+            return cached[1]
         n = self.config.reference_samples
         codec = ObservationCodec.from_simulator(self.sim)
         if self.config.penalty_phase == "approach":
@@ -253,8 +281,14 @@ class ContingencyTrainer:
         else:
             idx = buf.latest(n)
         speeds = codec.ego_speed_mps(buf.obs[idx])
-        self._reference_cache = (buf.added, speeds)
+        self._reference_cache[k] = (buf.added, speeds)
         return speeds
+
+    def reference_densities(self, spec: LearnerSpec) -> list[np.ndarray]:
+        """The speed densities R_pen of ``spec`` measures M against (pi*'s for pi* itself,
+        which is logged, never rewarded)."""
+        refs = spec.references or ("pi_star",)
+        return [self.penalty.density(self._reference_speeds(self.index[r])) for r in refs]
 
     def _epsilon(self, steps: int, total: int) -> float:
         c = self.config
@@ -276,10 +310,11 @@ class ContingencyTrainer:
         penalties = np.zeros(len(ended))
         metrics = np.zeros(len(ended))
         if ended.size and len(self.reference.buffer) > 0:
-            ref_density = self.penalty.density(self._reference_speeds())
+            ref_densities = self.reference_densities(actor.spec)
             for j, i in enumerate(ended):
                 density = self.penalty.density_of_counts(actor.speed_counts[i])
-                metrics[j] = self.penalty.metric_of_densities(density, ref_density)
+                metrics[j] = min(self.penalty.metric_of_densities(density, ref)
+                                 for ref in ref_densities)
                 if actor.spec.penalised:
                     penalties[j] = self.penalty.reward(metrics[j])
             reward[ended] += penalties.astype(np.float32)
@@ -287,10 +322,12 @@ class ContingencyTrainer:
                            decision_before, score_before)
         actor.steps += actor.state.batch_size
         for j, i in enumerate(ended):
-            self.episodes.append(EpisodeLog(
+            log = EpisodeLog(
                 actor.spec.name, actor.steps, float(actor.state.score[i]), float(penalties[j]),
                 float(metrics[j]), bool(out.success[i]), bool(out.collided[i]),
-                int(actor.state.decision_index[i]), bool(actor.from_buffer[i])))
+                int(actor.state.decision_index[i]), bool(actor.from_buffer[i]))
+            self.episodes.append(log)
+            self._recent[actor.spec.name].append(log)
             actor.reset(int(i), self.reference)
         actor.obs = next_obs
         for i in ended:
@@ -316,7 +353,7 @@ class ContingencyTrainer:
                 if actor.steps >= self.budget(k):
                     continue
                 if not started[k]:
-                    if not self.reference.buffer.full:
+                    if not self._may_start(actor.spec):
                         continue
                     started[k] = True
                 before = actor.steps
@@ -329,23 +366,32 @@ class ContingencyTrainer:
                 progress(taken, self.running_scores())
         self._select(final=True)
 
+    def _may_start(self, spec: LearnerSpec) -> bool:
+        if spec.after is not None:
+            k = self.index[spec.after]
+            return self.actors[k].steps >= self.budget(k)
+        return self.reference.buffer.full
+
+    def _references_final(self, spec: LearnerSpec) -> bool:
+        """Whether every learner R_pen of ``spec`` refers to has taken all its transitions."""
+        return all(self.actors[self.index[r]].steps >= self.budget(self.index[r])
+                   for r in spec.references)
+
     def _select(self, final: bool = False) -> None:
         """Evaluate each learner that is due on the held-out episodes (``selection.py``)."""
         if self.selector is None:
             return
-        reference_final = self.actors[0].steps >= self.budget(0)
         every = self.config.selection_every
         for k, actor in enumerate(self.actors):
             due = actor.steps >= self._next_selection[k] or final
             if not due or actor.steps == self._last_selection[k] or actor.learner.updates == 0:
                 continue
-            if k > 0 and not reference_final:
+            if not self._references_final(actor.spec):
                 continue       # R_pen's reference still moves: objectives not comparable yet
-            ref = (self.penalty.density(self._reference_speeds()) if actor.spec.penalised
-                   else None)
+            refs = self.reference_densities(actor.spec) if actor.spec.penalised else None
             learner = actor.learner
             self.selector.evaluate(actor.spec.name, actor.steps, learner.online,
-                                   learner.online.flat, ref)
+                                   learner.online.flat, refs)
             self._last_selection[k] = actor.steps
             self._next_selection[k] = (actor.steps // every + 1) * every
 
@@ -364,9 +410,13 @@ class ContingencyTrainer:
         return sum(self.budget(k) for k in range(len(self.actors)))
 
     def running_scores(self, window: int = 50) -> dict[str, float]:
+        """Each learner's mean score over its latest ``window`` (at most RECENT_EPISODES)
+        training episodes."""
+        if not 1 <= window <= RECENT_EPISODES:
+            raise ValueError(f"running score window {window} is not in 1..{RECENT_EPISODES}")
         out = {}
         for actor in self.actors:
-            recent = [e.score for e in self.episodes if e.policy == actor.spec.name][-window:]
+            recent = [e.score for e in self._recent[actor.spec.name]][-window:]
             if recent:
                 out[actor.spec.name] = float(np.mean(recent))
         return out
@@ -377,7 +427,7 @@ class ContingencyTrainer:
         training = {**asdict(self.config), "algorithm": "double_dqn, Algorithm 1",
                     "elapsed_s": round(elapsed_s, 1)}
         for k, actor in enumerate(self.actors):
-            recent = [e for e in self.episodes if e.policy == actor.spec.name][-200:]
+            recent = list(self._recent[actor.spec.name])
             network, chosen = self.chosen_network(k)
             extra: dict[str, Any] = {
                 "final_training_success_rate": float(np.mean([e.success for e in recent]))

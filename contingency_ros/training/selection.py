@@ -7,16 +7,17 @@ the weights with the best mean of its own objective over those episodes:
 
 - pi*: the episode score, the sum of the rewards R;
 - a contingency learner: the score plus its trajectory penalty R_pen = -alpha / (M + delta),
-  M measured against pi*'s latest buffer samples as in training. Its objective is comparable
-  between evaluations only once that reference stops moving, so contingency learners are
-  evaluated once pi* has taken all its transitions.
+  M measured against pi*'s latest buffer samples as in training (for pi2_rbinit, the smaller
+  distance to pi*'s and pi1_rbinit's). Its objective is comparable between evaluations only
+  once those references stop moving, so a contingency learner is evaluated once every learner
+  it refers to has taken all its transitions.
 
 Mixed traffic, the evaluation distribution, is never looked at.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -50,7 +51,7 @@ class Evaluation:
     objective: float         # mean score (+ R_pen for a contingency learner)
     success_rate: float
     avg_score: float         # mean of R over all the episodes
-    avg_metric: float | None  # mean M against pi*'s reference (None without one: pi*)
+    avg_metric: float | None  # mean M against the references (None without one: pi*)
 
 
 class CheckpointSelector:
@@ -83,17 +84,21 @@ class CheckpointSelector:
         return state, success, counts
 
     def evaluate(self, policy: str, steps: int, q: QFunction, flat: NDArray[np.float32],
-                 reference_density: NDArray[np.float64] | None) -> Evaluation:
+                 reference_density: NDArray[np.float64] | Sequence[NDArray[np.float64]] | None,
+                 ) -> Evaluation:
         """Score ``q`` (whose parameters are ``flat``) and keep a copy of them if it is the
-        learner's best. ``reference_density`` given: the objective includes R_pen."""
+        learner's best. ``reference_density`` given (one, or several: M is the distance to
+        the nearest): the objective includes R_pen."""
         state, success, counts = self.rollout(q)
         score = state.score.astype(np.float64)
         metric = np.full(state.batch_size, np.nan)
         objective = score.copy()
         if reference_density is not None:
+            refs = ([reference_density] if isinstance(reference_density, np.ndarray)
+                    else list(reference_density))
             for i in range(state.batch_size):
-                metric[i] = self.penalty.metric_of_densities(
-                    self.penalty.density_of_counts(counts[i]), reference_density)
+                density = self.penalty.density_of_counts(counts[i])
+                metric[i] = min(self.penalty.metric_of_densities(density, ref) for ref in refs)
                 objective[i] += self.penalty.reward(metric[i])
         ev = Evaluation(policy, steps, float(objective.mean()), float(success.mean()),
                         float(score.mean()),
