@@ -1,5 +1,7 @@
-"""The paper's Table 1: five controllers over sampled environment configurations, and a sixth,
-H-control with pi* and both contingency policies (the planner takes any number of policies).
+"""The paper's Table 1: five controllers over sampled environment configurations, and two
+more: pi2_rbinit, the second contingency policy with replay-buffer initialisation, alone, and
+H-control + init. with both contingency policies with init. (pi*, pi1_rbinit, pi2_rbinit; the
+planner takes any number of policies).
 
 Each run (seed) samples ``configs`` configurations — every target's behaviour drawn uniformly
 from {cooperative, aggressive}, initial positions from the scenario's distribution — and every
@@ -32,7 +34,8 @@ from .scenario import Scenario
 from .simulator import Simulator
 
 CONTROLLERS = ("pi_star", "pi1", "pi1_rbinit", "hcontrol", "hcontrol_rbinit")   # Table 1's
-EVERY = "hcontrol_every"    # H-control with pi* and every contingency policy (pi1, pi1 + init.)
+SECOND = "pi2_rbinit"       # the second contingency policy with init., alone
+TWO = "hcontrol_rbinit2"    # H-control + init. with two contingency policies (pi1, pi2 + init.)
 PRIVILEGED = "hcontrol_rbinit_privileged"   # the ablation: the planner with the truth's help
 LABELS = {
     "pi_star": "π*",
@@ -41,7 +44,8 @@ LABELS = {
     "hcontrol": "H-control without replay buffer init.",
     "hcontrol_rbinit": "H-control with replay buffer init.",
     PRIVILEGED: "H-control with replay buffer init., privileged inputs (ablation)",
-    EVERY: "H-control with both contingency policies (π1 without and with init.)",
+    SECOND: "π2 with replay buffer init.",
+    TWO: "H-control with replay buffer init., two contingency policies (π1, π2)",
 }
 PAPER_TABLE1 = {   # (success rate, average score), Lecerf et al., Table 1
     "pi_star": (0.496, -1.200),
@@ -52,9 +56,10 @@ PAPER_TABLE1 = {   # (success rate, average score), Lecerf et al., Table 1
 }
 HCONTROL_POLICIES = {"hcontrol": ("pi_star", "pi1"), "hcontrol_rbinit": ("pi_star", "pi1_rbinit"),
                      PRIVILEGED: ("pi_star", "pi1_rbinit"),
-                     EVERY: ("pi_star", "pi1", "pi1_rbinit")}
-DEFAULT_CONTROLLERS = (*CONTROLLERS, EVERY)
+                     TWO: ("pi_star", "pi1_rbinit", "pi2_rbinit")}
+DEFAULT_CONTROLLERS = (*CONTROLLERS, SECOND, TWO)
 KNOWN_CONTROLLERS = (*DEFAULT_CONTROLLERS, PRIVILEGED)
+OPTIONAL_CONTROLLERS = (SECOND, TWO)    # left out by default where pi2_rbinit was not trained
 
 
 @dataclass(frozen=True)
@@ -73,6 +78,21 @@ def load_policies(scenario: Scenario, models: Path, names: Sequence[str],
                   allow_other_scenario: bool = False) -> dict[str, Policy]:
     return {n: load_policy(models / f"{n}.safetensors", scenario, allow_other_scenario)
             for n in names}
+
+
+def available_controllers(models: Sequence[Path], controllers: Sequence[str],
+                          ) -> tuple[list[str], list[str]]:
+    """``controllers`` split into those to evaluate and the optional ones (those of pi2_rbinit,
+    which policies trained with --paper-literal lack) left out because a directory of
+    ``models`` has no checkpoint of theirs. Table 1's are always kept: a missing one is an
+    error, named when it is loaded."""
+    have: list[str] = []
+    missing: list[str] = []
+    for c in controllers:
+        ok = c not in OPTIONAL_CONTROLLERS or all(
+            (d / f"{n}.safetensors").exists() for d in models for n in needed_policies([c]))
+        (have if ok else missing).append(c)
+    return have, missing
 
 
 def needed_policies(controllers: Sequence[str]) -> list[str]:

@@ -20,7 +20,14 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from contingency_ros.evaluation import CONTROLLERS, EVERY, LABELS, PAPER_TABLE1, PRIVILEGED
+from contingency_ros.evaluation import (
+    CONTROLLERS,
+    LABELS,
+    PAPER_TABLE1,
+    PRIVILEGED,
+    SECOND,
+    TWO,
+)
 
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "docs" / "results"
@@ -28,10 +35,11 @@ DOCS = (ROOT / "docs" / "results.md", ROOT / "docs" / "deviations.md")
 
 SHORT = {"pi_star": "π*", "pi1": "π1", "pi1_rbinit": "π1 + init.", "hcontrol": "H-control",
          "hcontrol_rbinit": "H-control + init.", PRIVILEGED: "H-control + init., privileged",
-         EVERY: "H-control, both π1"}
-SINGLE = ("pi_star", "pi1", "pi1_rbinit")
-H = "hcontrol_rbinit"
-DEPLOYABLE = (*CONTROLLERS, EVERY)      # every controller but the privileged ablation
+         SECOND: "π2 + init.", TWO: "H-control + init., π1 and π2"}
+SINGLE = ("pi_star", "pi1", "pi1_rbinit", SECOND)
+H = "hcontrol_rbinit"       # the paper's pair (pi*, pi1 + init.): what the variants change
+PROJECT = TWO               # the project's H-control + init.: both contingency policies
+DEPLOYABLE = (*CONTROLLERS, SECOND, TWO)      # every controller but the privileged ablation
 
 # Generalisation conditions: (JSON file, what changes).
 CONDITIONS = (
@@ -50,6 +58,12 @@ CONDITIONS = (
 # variant that undoes it, or None where no evaluation isolates it[, JSON of the project's
 # defaults under the same condition; default table1]).
 DEVIATIONS = (
+    ("Contingency policies", "one, π1 (learned without and with replay-buffer init.)",
+     "a second with init., π2 + init., penalised against the nearer of π* and π1 + init. and "
+     "learned after it; H-control + init. plans with π*, π1 + init. and π2 + init.",
+     "the pair's failures on the validation seeds are episodes that both of its policies drive "
+     "into unsafe states; a third policy pushed away from both covers some of them",
+     "second_contingency"),
     ("Equally safe policies", "the first of Π, π* (Algorithm 2's argmin)",
      "the one that clears the conflict zone soonest (`planner.break_ties_by_progress`)",
      "with exact models both policies are often certain to be safe; π* then keeps driving "
@@ -178,19 +192,19 @@ def failures(name: str) -> str:
 
 def safest_single(result: dict[str, Any], run: str) -> tuple[str, float]:
     e = result["runs"][run]["controllers"]
-    c = max(SINGLE, key=lambda k: e[k]["success_rate"])
+    c = max((k for k in SINGLE if k in e), key=lambda k: e[k]["success_rate"])
     return c, e[c]["success_rate"]
 
 
 def targets(name: str) -> str:
-    """Table 1's targets, each against its figure, for H-control + init. and for H-control
-    with both contingency policies."""
+    """Table 1's targets, each against its figure, for H-control + init. with both contingency
+    policies and with the paper's pair."""
     result = load(name)
     rows = ["| target | measured | met? |", "|---|---|---|"]
 
     def yes(ok: bool) -> str:
         return "yes" if ok else "**no**"
-    for h in (H, EVERY):
+    for h in (PROJECT, H):
         for run, r in result["runs"].items():
             v = r["controllers"][h]["success_rate"]
             c, s = safest_single(result, run)
@@ -211,7 +225,7 @@ def targets(name: str) -> str:
 def generalisation(_: str) -> str:
     order = (*DEPLOYABLE, PRIVILEGED)
     rows = [f"| condition | {' | '.join(SHORT[c] for c in order)} | the safest | "
-            f"{SHORT[H]} at least as safe as every single policy |",
+            f"{SHORT[PROJECT]} at least as safe as every single policy |",
             "|---|" + "---|" * len(order) + "---|---|"]
     for name, what in CONDITIONS:
         result = load(name)
@@ -227,7 +241,7 @@ def generalisation(_: str) -> str:
             cells.append(f"**{text}**" if deployable.get(c) == best else text)
         safest = ", ".join(SHORT[c] for c, v in deployable.items() if v == best)
         runs_ok = sum(1 for run in result["runs"]
-                      if result["runs"][run]["controllers"][H]["success_rate"]
+                      if result["runs"][run]["controllers"][PROJECT]["success_rate"]
                       >= safest_single(result, run)[1])
         rows.append(f"| {what} | " + " | ".join(cells) + f" | {safest} | in {runs_ok} of "
                     f"{len(result['runs'])} runs |")
@@ -235,16 +249,17 @@ def generalisation(_: str) -> str:
 
 
 def scores(_: str) -> str:
-    rows = ["| condition | π* score | H-control + init. score | gap (π* − H-control + init.) "
-            "| privileged score |",
-            "|---|---|---|---|---|"]
+    rows = [f"| condition | π* score | {SHORT[PROJECT]} score | gap (π* − {SHORT[PROJECT]}) "
+            f"| {SHORT[H]} score | privileged score |",
+            "|---|---|---|---|---|---|"]
     for name, what in CONDITIONS:
         result = load(name)
-        star, hc = mean_of(result, "pi_star", "avg_score"), mean_of(result, H, "avg_score")
+        star, hc = mean_of(result, "pi_star", "avg_score"), mean_of(result, PROJECT, "avg_score")
         gap = None if star is None or hc is None else star - hc
         priv = (mean_of(result, PRIVILEGED, "avg_score") if PRIVILEGED in result["aggregate"]
                 else None)
-        rows.append(f"| {what} | {f3(star)} | {f3(hc)} | {f3(gap)} | {f3(priv)} |")
+        rows.append(f"| {what} | {f3(star)} | {f3(hc)} | {f3(gap)} | "
+                    f"{f3(mean_of(result, H, 'avg_score'))} | {f3(priv)} |")
     rows += ["", "Means over the runs; the average score is over successful episodes."]
     return "\n".join(rows)
 
@@ -252,16 +267,17 @@ def scores(_: str) -> str:
 def paper_literal(_: str) -> str:
     rows = ["| setting | H-control + init. success | its score | π1 + init. success | π* success "
             "| H-control + init. the safest in every run? |", "|---|---|---|---|---|---|"]
-    for name, what in (("table1", "the project's defaults"),
-                       ("paper_literal", "paper-literal (`--paper-literal`, trained and "
-                        "evaluated)")):
+    for name, h, what in (
+            ("table1", PROJECT, "the project's defaults (two contingency policies)"),
+            ("table1", H, "the project's defaults, the paper's pair (π*, π1 + init.)"),
+            ("paper_literal", H, "paper-literal (`--paper-literal`, trained and evaluated)")):
         if not exists(name):
             continue
         r = load(name)
         agg = r["aggregate"]
-        every = all(r["runs"][run]["controllers"][H]["success_rate"]
+        every = all(r["runs"][run]["controllers"][h]["success_rate"]
                     >= safest_single(r, run)[1] for run in r["runs"])
-        rows.append(f"| {what} | {pm(agg[H]['success_rate'])} | {pm(agg[H]['avg_score'])} | "
+        rows.append(f"| {what} | {pm(agg[h]['success_rate'])} | {pm(agg[h]['avg_score'])} | "
                     f"{pm(agg['pi1_rbinit']['success_rate'])} | "
                     f"{pm(agg['pi_star']['success_rate'])} | {'yes' if every else 'no'} |")
     return "\n".join(rows)
@@ -279,16 +295,21 @@ def deviations(_: str) -> str:
             "|---|---|---|---|---|---|"]
     for what, paper, ours, why, variant, *against in DEVIATIONS:
         base = load(against[0]) if against else table1
-        if variant is None or not (variant == "privileged" or exists(variant)):
+        if variant is None or not (variant in ("privileged", "second_contingency")
+                                   or exists(variant)):
             effect, delta = "not isolated", "–"
         else:
             r, c = (base, PRIVILEGED) if variant == "privileged" else (load(variant), H)
+            if variant == "second_contingency":     # the pair, against both policies
+                r, c = base, H
+            baseline = PROJECT if variant == "second_contingency" else H
             runs = list(r["runs"])
             s, v = mean_of(r, c), mean_of(r, c, "avg_score")
-            s0, v0 = (subset_mean(base, H, "success_rate", runs),
-                      subset_mean(base, H, "avg_score", runs))
+            s0, v0 = (subset_mean(base, baseline, "success_rate", runs),
+                      subset_mean(base, baseline, "avg_score", runs))
+            source = "table1" if variant == "second_contingency" else variant
             effect = (f"{pm(r['aggregate'][c]['success_rate'])}, {f3(v)} "
-                      f"({len(runs)} runs, `{variant}`)")
+                      f"({len(runs)} runs, `{source}`)")
             delta = ("n/a" if s is None or v is None or s0 is None or v0 is None
                      else f"{s - s0:+.3f} success, {v - v0:+.3f} score")
         rows.append(f"| {what} | {paper} | {ours} | {why} | {effect} | {delta} |")
@@ -297,7 +318,9 @@ def deviations(_: str) -> str:
              "training runs and the same episodes (Table 1's, exact perception unless the row "
              "says otherwise). Its JSON is "
              "`docs/results/<variant>.json`; `privileged` is the ablation row of Table 1 (the "
-             "planner given the truth)."]
+             "planner given the truth). The first row compares the paper's pair with "
+             f"{SHORT[PROJECT]}; every other row is measured on the pair (π*, π1 + init.), the "
+             "controller the paper's choices are about, and its variants train no π2."]
     return "\n".join(rows)
 
 

@@ -15,7 +15,7 @@ train() { .venv/bin/contingency-train --seeds "${seeds[@]}" "$@"; }
 stage=${1:-all}
 if [[ $stage == all || $stage == runs ]]; then train --out models/runs; fi
 if [[ $stage == all || $stage == runs || $stage == ship ]]; then
-  for f in pi_star pi1 pi1_rbinit; do
+  for f in pi_star pi1 pi1_rbinit pi2_rbinit; do
     cp "models/runs/seed0/$f.safetensors" "models/runs/seed0/$f.json" models/
   done
   cp models/runs/seed0/{training_curves.csv,training_curves.png,selection.csv} models/
@@ -25,7 +25,8 @@ if [[ $stage == all || $stage == paper_literal ]]; then
   train --paper-literal --out models/paper_literal
 fi
 if [[ $stage == all || $stage == variants ]]; then
-  seeds=(0 1 2)   # three runs per variant
-  train --penalty-phase episode --out models/variants/penalty_phase_episode
-  train --contingency-gamma 0.95 --out models/variants/single_gamma
+  seeds=(0 1 2)   # three runs per variant, of the paper's pair (docs/deviations.md measures it)
+  pair=(--contingency pi1 pi1_rbinit)
+  train "${pair[@]}" --penalty-phase episode --out models/variants/penalty_phase_episode
+  train "${pair[@]}" --contingency-gamma 0.95 --out models/variants/single_gamma
 fi

@@ -221,7 +221,7 @@ def test_loading_needs_no_torch(saved: Path) -> None:
     assert out[-2] == "False", out
 
 
-@pytest.mark.parametrize("name", ["pi_star", "pi1", "pi1_rbinit"])
+@pytest.mark.parametrize("name", ["pi_star", "pi1", "pi1_rbinit", "pi2_rbinit"])
 def test_shipped_digests_verify(name: str) -> None:
     """The digest is the one written when the models were trained (dtypes hashed under their
     torch names), recomputed here from numpy arrays."""

@@ -20,7 +20,8 @@ from contingency_ros.qnetwork import QNetwork
 from contingency_ros.scenario import Scenario
 from contingency_ros.simulator import Simulator
 
-CONTROLLERS = ("pi_star", "pi1", "pi1_rbinit", "hcontrol", "hcontrol_rbinit", "hcontrol_every")
+CONTROLLERS = ("pi_star", "pi1", "pi1_rbinit", "hcontrol", "hcontrol_rbinit", "pi2_rbinit",
+               "hcontrol_rbinit2")
 # Table 1 of the paper: row label, success rate, average score.
 PAPER = {
     "pi_star": ("π*", "0.496", "-1.200"),
@@ -28,8 +29,9 @@ PAPER = {
     "pi1_rbinit": ("π1 with replay buffer init.", "0.954", "-1.466"),
     "hcontrol": ("H-control without replay buffer init.", "0.890", "-1.380"),
     "hcontrol_rbinit": ("H-control with replay buffer init.", "1.000", "-1.238"),
-    "hcontrol_every": ("H-control with both contingency policies (π1 without and with init.)",
-                       "—", "—"),
+    "pi2_rbinit": ("π2 with replay buffer init.", "—", "—"),
+    "hcontrol_rbinit2": ("H-control with replay buffer init., two contingency policies (π1, π2)",
+                         "—", "—"),
 }
 
 
@@ -39,7 +41,7 @@ def models(scenario: Scenario, tmp_path_factory: pytest.TempPathFactory) -> Path
     d = tmp_path_factory.mktemp("models")
     torch.manual_seed(0)
     for name, role in (("pi_star", "optimal"), ("pi1", "contingency"),
-                       ("pi1_rbinit", "contingency")):
+                       ("pi1_rbinit", "contingency"), ("pi2_rbinit", "contingency")):
         net = QNetwork(scenario.observation.size, len(scenario.ego.accelerations_mps2), (16,))
         save_policy(d / f"{name}.safetensors", net, name=name, role=role, scenario=scenario,
                     training={"note": "random weights for tests"}, seed=0)
@@ -80,7 +82,7 @@ def test_eval_prints_table_and_writes_json(scenario: Scenario, models: Path, tmp
               f"{paper_score} |"
         assert row in printed.splitlines(), row
     table = [ln for ln in printed.splitlines() if ln.startswith("|")]
-    assert len(table) == 2 + 6                                  # header, rule, six rows
+    assert len(table) == 2 + 7                                  # header, rule, seven rows
     # The single-policy rows are what run_policy gives on the same configurations.
     sim = Simulator(scenario)
     initial = sample_initial_configurations(sim, 3, 0)
@@ -169,3 +171,21 @@ def test_eval_missing_models_dir(tmp_path: Path, capsys: pytest.CaptureFixture[s
 def test_eval_bad_configs_exits_2(models: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert run([*base_args(models), "--configs", "0"]) == 2
     assert "--configs" in capsys.readouterr().err
+
+
+def test_eval_leaves_out_controllers_whose_checkpoints_the_models_lack(
+        models: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Policies trained with --paper-literal have no pi2_rbinit: by default its two rows are
+    left out, saying why; asked for explicitly, it is an error naming the file."""
+    pair = tmp_path / "pair"
+    pair.mkdir()
+    for name in ("pi_star", "pi1", "pi1_rbinit"):
+        for ext in (".safetensors", ".json"):
+            (pair / f"{name}{ext}").write_bytes((models / f"{name}{ext}").read_bytes())
+    out = tmp_path / "pair.json"
+    assert run([*base_args(pair), "--json", str(out)]) == 0
+    err = capsys.readouterr().err
+    assert "leaving out pi2_rbinit, hcontrol_rbinit2: no checkpoint of pi2_rbinit" in err
+    assert list(json.loads(out.read_text())["controllers"]) == list(CONTROLLERS[:5])
+    assert run([*base_args(pair), "--controllers", "hcontrol_rbinit2"]) == 2
+    assert "pi2_rbinit.safetensors" in capsys.readouterr().err

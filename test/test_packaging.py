@@ -174,7 +174,7 @@ def test_runtime_imports_and_acts_without_torch_gymnasium_matplotlib() -> None:
     assert np.isfinite(report["q"]).all() and len(report["q"]) == 2
 
 
-@pytest.mark.parametrize("name", ["pi_star", "pi1", "pi1_rbinit"])
+@pytest.mark.parametrize("name", ["pi_star", "pi1", "pi1_rbinit", "pi2_rbinit"])
 def test_numpy_forward_equals_torch(name: str) -> None:
     """The numpy greedy policy that drives computes training's torch network: in float64 the
     two agree to 1e-12 (same weights, same layout, same ReLUs); in float32, as they run, to

@@ -1,13 +1,15 @@
 """contingency-eval: the paper's Table 1 from the trained policies.
 
 Controllers: pi*, pi1 without and with replay-buffer initialisation, and H-control with each
-(pi* + pi1). H-control plans from what the ego perceives only (``perception`` in the scenario:
-noisy positions and speeds of the targets in range), estimating desired speeds and behaviours;
-``--privileged`` adds the ablation row of the planner that is given every target's true
-desired speed, the unperceived targets and the paper's epsilon_v filter. Every controller
-drives the same sampled configurations: per seed, ``--configs`` scenarios with every target's
-behaviour drawn uniformly from {cooperative, aggressive}. Prints
-the table in Markdown next to the paper's numbers; ``--json`` writes the figures.
+(pi* + pi1), Table 1's five; then pi2 with replay-buffer initialisation, a second contingency
+policy, and H-control + init. with both (pi*, pi1 and pi2 with init.). H-control plans from what
+the ego perceives only (``perception`` in the scenario: noisy positions and speeds of the
+targets in range), estimating desired speeds and behaviours; ``--privileged`` adds the ablation
+row of the planner that is given every target's true desired speed, the unperceived targets and
+the paper's epsilon_v filter. Every controller drives the same sampled configurations: per seed,
+``--configs`` scenarios with every target's behaviour drawn uniformly from {cooperative,
+aggressive}. Prints the table in Markdown next to the paper's numbers; ``--json`` writes the
+figures.
 
 Generalisation beyond the training distribution: ``--set targets.count=12``,
 ``--set targets.desired_speed_min_mps=10 --set targets.desired_speed_max_mps=12``,
@@ -27,13 +29,15 @@ from .. import paper_literal
 from ..checkpoint import CheckpointError
 from ..evaluation import (
     DEFAULT_CONTROLLERS,
-    EVERY,
     KNOWN_CONTROLLERS,
     PRIVILEGED,
+    TWO,
     EvalSpec,
+    available_controllers,
     default_jobs,
     evaluate,
     markdown_table,
+    needed_policies,
 )
 from ..runs import RunsError, evaluate_runs, find_runs, runs_markdown
 from ..scenario import ScenarioError, load_scenario
@@ -58,10 +62,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--final-weights", action="store_true",
                     help="with --runs: each run's final weights (DIR/seed<S>/final/) instead of "
                          "its selected checkpoints, to measure what checkpoint selection does")
-    ap.add_argument("--controllers", nargs="+", default=list(DEFAULT_CONTROLLERS),
-                    choices=KNOWN_CONTROLLERS,
-                    help="subset of controllers to evaluate (default: the five of Table 1 and "
-                         f"{EVERY}, H-control with both contingency policies)")
+    ap.add_argument("--controllers", nargs="+", default=None, choices=KNOWN_CONTROLLERS,
+                    help="subset of controllers to evaluate (default: the five of Table 1, "
+                         f"pi2_rbinit and {TWO}, H-control + init. with both contingency "
+                         "policies, less those whose checkpoints the models lack)")
     ap.add_argument("--privileged", action="store_true",
                     help=f"also evaluate {PRIVILEGED}: H-control + init. given the true desired "
                          "speeds, every target and the epsilon_v filter (what perception costs)")
@@ -89,15 +93,27 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ScenarioError as exc:
         print(f"contingency-eval: {exc}", file=sys.stderr)
         return 2
-    controllers = list(dict.fromkeys(args.controllers + ([PRIVILEGED] if args.privileged
-                                                         else [])))
+    try:
+        runs = find_runs(args.runs, args.final_weights) if args.runs is not None else []
+    except RunsError as exc:
+        print(f"contingency-eval: {exc}", file=sys.stderr)
+        return 2
+    controllers = args.controllers
+    if controllers is None:
+        controllers, missing = available_controllers(
+            [d for _, d in runs] or [args.models], DEFAULT_CONTROLLERS)
+        if missing:
+            lacking = [n for n in needed_policies(missing)
+                       if n not in needed_policies(controllers)]
+            print(f"contingency-eval: leaving out {', '.join(missing)}: no checkpoint of "
+                  f"{', '.join(lacking)} in the models", file=sys.stderr)
+    controllers = list(dict.fromkeys(controllers + ([PRIVILEGED] if args.privileged else [])))
     spec = EvalSpec(scenario, args.models, tuple(args.seeds), args.configs,
                     tuple(controllers), args.samples,
                     allow_other_scenario=bool(args.overrides))
     t0 = time.perf_counter()
     try:
         if args.runs is not None:
-            runs = find_runs(args.runs, args.final_weights)
             result = evaluate_runs(spec, runs, jobs=args.jobs)
         else:
             result = evaluate(spec, jobs=args.jobs)

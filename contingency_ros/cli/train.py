@@ -231,7 +231,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 bar.update(steps)
                 if scores and bar.n % 5000 < steps:
                     bar.set_postfix({k: f"{v:.2f}" for k, v in scores.items()})
-            results = {t.job_dir: p.get() for t, p in zip(tasks, pending)}
+            results = {t.job_dir: p.get() for t, p in zip(tasks, pending, strict=True)}
     wall_s = time.perf_counter() - t0
     for r in runs:
         run_results = [results[t.job_dir] for t in r.tasks]

@@ -4,14 +4,13 @@ Double-DQN learners share one loop: pi* (the optimal policy, the reference), pi1
 contingency policy with the trajectory penalty), pi1_rbinit (the same with replay-buffer
 initialisation, beta = 0.5) and pi2_rbinit, a second contingency policy with replay-buffer
 initialisation penalised against the nearest of pi* and pi1_rbinit (the paper's penalty with
-more than one reference), which starts once pi1_rbinit has finished. Each runs ``envs_per_policy`` environments of the training
-distribution (every target aggressive) in one batched simulator; the learners take turns, one
-batched decision each, so their episodes alternate as in Algorithm 1. The contingency learners
-start once pi*'s replay buffer is full. At the end of each contingency episode its last
-transition receives R_pen = -alpha / (M + delta), M the L1 distance between the ego-speed density
-of the episode and that of the last 100 samples of pi*'s buffer (for pi2_rbinit, the smallest such
-distance to pi*'s and pi1_rbinit's buffers).
-"""
+more than one reference), which starts once pi1_rbinit has finished. Each runs
+``envs_per_policy`` environments of the training distribution (every target aggressive) in one
+batched simulator; the learners take turns, one batched decision each, so their episodes
+alternate as in Algorithm 1. The contingency learners start once pi*'s replay buffer is full. At
+the end of each contingency episode its last transition receives R_pen = -alpha / (M + delta), M
+the L1 distance between the ego-speed density of the episode and that of the last 100 samples of
+pi*'s buffer (for pi2_rbinit, the smallest such distance to pi*'s and pi1_rbinit's buffers)."""
 
 from __future__ import annotations
 

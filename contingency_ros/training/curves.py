@@ -1,5 +1,6 @@
 """Training curves as in the paper's Fig. 3: (a) score per policy without R_pen, (b) the
-trajectory metric M of each policy against pi*'s latest buffer samples."""
+trajectory metric M of each policy against pi*'s latest buffer samples (pi2_rbinit's: against
+the nearer of pi*'s and pi1_rbinit's)."""
 
 from __future__ import annotations
 
@@ -8,8 +9,10 @@ from pathlib import Path
 
 import numpy as np
 
-COLOURS = {"pi_star": "tab:blue", "pi1": "tab:orange", "pi1_rbinit": "tab:green"}
-LABELS = {"pi_star": "π*", "pi1": "π1", "pi1_rbinit": "π1 + replay-buffer init."}
+COLOURS = {"pi_star": "tab:blue", "pi1": "tab:orange", "pi1_rbinit": "tab:green",
+           "pi2_rbinit": "tab:red"}
+LABELS = {"pi_star": "π*", "pi1": "π1", "pi1_rbinit": "π1 + replay-buffer init.",
+          "pi2_rbinit": "π2 + replay-buffer init. (M to the nearer of π*, π1 + init.)"}
 
 
 def read_curves(path: Path) -> dict[str, dict[str, np.ndarray]]:
