@@ -2,7 +2,7 @@
 <?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
 <package format="3">
   <name>contingency_ros</name>
-  <version>0.3.0</version>
+  <version>0.4.0</version>
   <description>Hierarchical contingency planning for an unprotected left turn: a vectorised
     simulator, Double-DQN optimal and contingency policies, a belief-based planner that rolls
     every policy out under sampled target behaviours, and the ROS 2 nodes around them.</description>

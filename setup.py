@@ -22,7 +22,7 @@ data_files = [(dest, files) for dest, files in data_files if files]
 
 setup(
     name=PACKAGE,
-    version="0.3.0",
+    version="0.4.0",
     description="Hierarchical contingency planning for an unprotected left turn, on ROS 2 Jazzy",
     packages=find_packages(include=[PACKAGE, f"{PACKAGE}.*", "sim_node", "policy_nodes",
                                     "planner_node", "recorder_node", "viewer_node"]),

@@ -34,7 +34,8 @@ RESULTS = ROOT / "docs" / "results"
 DOCS = (ROOT / "docs" / "results.md", ROOT / "docs" / "deviations.md")
 
 SHORT = {"pi_star": "π*", "pi1": "π1", "pi1_rbinit": "π1 + init.", "hcontrol": "H-control",
-         "hcontrol_rbinit": "H-control + init.", PRIVILEGED: "H-control + init., privileged",
+         "hcontrol_rbinit": "H-control + init. (pair)",
+         PRIVILEGED: "H-control + init. (pair), privileged",
          SECOND: "π2 + init.", TWO: "H-control + init., π1 and π2"}
 SINGLE = ("pi_star", "pi1", "pi1_rbinit", SECOND)
 H = "hcontrol_rbinit"       # the paper's pair (pi*, pi1 + init.): what the variants change
@@ -299,9 +300,12 @@ def deviations(_: str) -> str:
                                    or exists(variant)):
             effect, delta = "not isolated", "–"
         else:
-            r, c = (base, PRIVILEGED) if variant == "privileged" else (load(variant), H)
-            if variant == "second_contingency":     # the pair, against both policies
+            if variant == "privileged":
+                r, c = base, PRIVILEGED
+            elif variant == "second_contingency":     # the pair, against both policies
                 r, c = base, H
+            else:
+                r, c = load(variant), H
             baseline = PROJECT if variant == "second_contingency" else H
             runs = list(r["runs"])
             s, v = mean_of(r, c), mean_of(r, c, "avg_score")

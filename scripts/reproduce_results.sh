@@ -3,7 +3,7 @@
 # (models/runs, models/paper_literal, models/variants; scripts/train_models.sh trains them):
 # the evaluations' JSON (docs/results/*.json, with the CLI's Markdown beside each), then every
 # table of both documents rendered from that JSON (scripts/render_results.py). Each evaluation
-# drives every training run on the same episodes. About 15 minutes here.
+# drives every training run on the same episodes. About 30 minutes here.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup_env.sh
