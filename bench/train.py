@@ -70,8 +70,7 @@ def shipped_training_time() -> str:
         return "no shipped models"
     t = json.loads(meta.read_text())["training"]
     wall = t.get("wall_s", t.get("elapsed_s", "?"))
-    return (f"{wall} s for its {1 + len(t.get('contingency', []))} policies "
-            "(models/pi_star.json)")
+    return f"{wall} s of wall time for the whole run, every policy (models/pi_star.json)"
 
 
 def runs_training_time() -> float | None:
