@@ -18,7 +18,7 @@ if [[ $stage == all || $stage == runs || $stage == ship ]]; then
   for f in pi_star pi1 pi1_rbinit pi2_rbinit; do
     cp "models/runs/seed0/$f.safetensors" "models/runs/seed0/$f.json" models/
   done
-  cp models/runs/seed0/{training_curves.csv,training_curves.png,selection.csv} models/
+  cp models/runs/seed0/{training_curves.png,selection.csv} models/
   cp models/training_curves.png docs/img/training_curves.png
 fi
 if [[ $stage == all || $stage == paper_literal ]]; then
