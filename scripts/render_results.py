@@ -96,6 +96,11 @@ DEVIATIONS = (
      "speed (vectorised simulator); the alternation is kept, at the decision level", None),
 )
 
+# Deviations measured within the defaults' own evaluation: the row with the paper's choice, the
+# project's row it is compared with, and the name shown as its source.
+ROWS_OF_TABLE1 = {"privileged": (PRIVILEGED, H, "privileged"),
+                  "second_contingency": (H, PROJECT, "table1")}
+
 
 def load(name: str) -> dict[str, Any]:
     path = RESULTS / f"{name}.json"
@@ -296,22 +301,15 @@ def deviations(_: str) -> str:
             "|---|---|---|---|---|---|"]
     for what, paper, ours, why, variant, *against in DEVIATIONS:
         base = load(against[0]) if against else table1
-        if variant is None or not (variant in ("privileged", "second_contingency")
-                                   or exists(variant)):
+        if variant is None or not (variant in ROWS_OF_TABLE1 or exists(variant)):
             effect, delta = "not isolated", "–"
         else:
-            if variant == "privileged":
-                r, c = base, PRIVILEGED
-            elif variant == "second_contingency":     # the pair, against both policies
-                r, c = base, H
-            else:
-                r, c = load(variant), H
-            baseline = PROJECT if variant == "second_contingency" else H
+            r, (c, baseline, source) = ((base, ROWS_OF_TABLE1[variant]) if variant in
+                                        ROWS_OF_TABLE1 else (load(variant), (H, H, variant)))
             runs = list(r["runs"])
             s, v = mean_of(r, c), mean_of(r, c, "avg_score")
             s0, v0 = (subset_mean(base, baseline, "success_rate", runs),
                       subset_mean(base, baseline, "avg_score", runs))
-            source = "table1" if variant == "second_contingency" else variant
             effect = (f"{pm(r['aggregate'][c]['success_rate'])}, {f3(v)} "
                       f"({len(runs)} runs, `{source}`)")
             delta = ("n/a" if s is None or v is None or s0 is None or v0 is None

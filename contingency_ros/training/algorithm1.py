@@ -155,12 +155,16 @@ class LearnerSpec:
     beta: float
     seed_index: int      # which child of the run's SeedSequence seeds it
     references: tuple[str, ...] = ()   # learners whose trajectories R_pen pushes away from
-    after: str | None = None           # starts once this learner has finished (None: once
-                                       # pi*'s buffer is full)
 
     @property
     def penalised(self) -> bool:
         return bool(self.references)
+
+    @property
+    def after(self) -> str | None:
+        """The contingency learner it refers to, once finished, starts it (None: pi*'s buffer
+        being full does)."""
+        return next((r for r in self.references if r != "pi_star"), None)
 
 
 RECENT_EPISODES = 200     # training episodes per learner the running score and success cover
@@ -224,14 +228,11 @@ class ContingencyTrainer:
         self.sim = Simulator(scenario)
         self.penalty = TrajectoryPenalty(config.alpha, config.delta, scenario.ego.max_speed_mps,
                                          config.penalty_bins)
-        all_specs = {
-            "pi1": LearnerSpec("pi1", "contingency", 0.0, 1, LEARNER_REFERENCES["pi1"]),
-            "pi1_rbinit": LearnerSpec("pi1_rbinit", "contingency", config.beta, 2,
-                                      LEARNER_REFERENCES["pi1_rbinit"]),
-            "pi2_rbinit": LearnerSpec("pi2_rbinit", "contingency", config.beta, 4,
-                                      LEARNER_REFERENCES["pi2_rbinit"], after="pi1_rbinit")}
+        beta = {"pi1": 0.0, "pi1_rbinit": config.beta, "pi2_rbinit": config.beta}
+        seed_index = {"pi1": 1, "pi1_rbinit": 2, "pi2_rbinit": 4}
         specs = [LearnerSpec("pi_star", "optimal", 0.0, 0)]
-        specs += [all_specs[name] for name in config.contingency]
+        specs += [LearnerSpec(name, "contingency", beta[name], seed_index[name],
+                              LEARNER_REFERENCES[name]) for name in config.contingency]
         self.index = {spec.name: k for k, spec in enumerate(specs)}
         torch.manual_seed(config.seed)
         # Each learner's generators depend on the seed and its own index only: pi* is the
@@ -252,7 +253,7 @@ class ContingencyTrainer:
         # Each learner's latest episodes, so the progress report costs the same all along.
         self._recent: dict[str, deque[EpisodeLog]] = {
             spec.name: deque(maxlen=RECENT_EPISODES) for spec in specs}
-        self._reference_cache: dict[int, tuple[int, np.ndarray]] = {}
+        self._reference_cache: dict[int, tuple[int, np.ndarray]] = {}   # k: (added, density)
         self.selector = (CheckpointSelector(self.sim, self.penalty, config.selection_episodes,
                                             np.random.default_rng(children[3]),
                                             config.penalty_phase == "approach")
@@ -264,9 +265,9 @@ class ContingencyTrainer:
     def reference(self) -> DQNLearner:
         return self.actors[0].learner
 
-    def _reference_speeds(self, k: int = 0) -> np.ndarray:
-        """Ego speeds of learner ``k``'s latest buffer samples (pi*'s by default; of the
-        approach, if phi counts only it)."""
+    def _reference_density(self, k: int) -> np.ndarray:
+        """Ego-speed density of learner ``k``'s latest buffer samples (of the approach, if phi
+        counts only it), recomputed only when its buffer has grown."""
         buf = self.actors[k].learner.buffer
         cached = self._reference_cache.get(k)
         if cached is not None and cached[0] == buf.added:
@@ -279,15 +280,15 @@ class ContingencyTrainer:
             idx = approach if approach.size else idx[:n]
         else:
             idx = buf.latest(n)
-        speeds = codec.ego_speed_mps(buf.obs[idx])
-        self._reference_cache[k] = (buf.added, speeds)
-        return speeds
+        density = self.penalty.density(codec.ego_speed_mps(buf.obs[idx]))
+        self._reference_cache[k] = (buf.added, density)
+        return density
 
     def reference_densities(self, spec: LearnerSpec) -> list[np.ndarray]:
         """The speed densities R_pen of ``spec`` measures M against (pi*'s for pi* itself,
         which is logged, never rewarded)."""
         refs = spec.references or ("pi_star",)
-        return [self.penalty.density(self._reference_speeds(self.index[r])) for r in refs]
+        return [self._reference_density(self.index[r]) for r in refs]
 
     def _epsilon(self, steps: int, total: int) -> float:
         c = self.config
