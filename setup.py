@@ -8,7 +8,7 @@ PACKAGE = "contingency_ros"
 
 data_files = [
     ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
-    (f"share/{PACKAGE}", ["package.xml"]),
+    (f"share/{PACKAGE}", ["package.xml", "LICENSE", "NOTICE"]),
     (f"share/{PACKAGE}/launch", glob.glob("launch/*.launch.py")),
     (f"share/{PACKAGE}/config", glob.glob("config/*.yaml")),
     (f"share/{PACKAGE}/models", glob.glob("models/*.safetensors") + glob.glob("models/*.json")),
@@ -22,7 +22,7 @@ data_files = [(dest, files) for dest, files in data_files if files]
 
 setup(
     name=PACKAGE,
-    version="0.4.0",
+    version="0.5.0",
     description="Hierarchical contingency planning for an unprotected left turn, on ROS 2 Jazzy",
     packages=find_packages(include=[PACKAGE, f"{PACKAGE}.*", "sim_node", "policy_nodes",
                                     "planner_node", "recorder_node", "viewer_node"]),
@@ -32,7 +32,7 @@ setup(
     package_dir={"": "."},
     package_data={PACKAGE: ["py.typed", "scenarios/*.yaml"]},
     data_files=data_files,
-    python_requires=">=3.10",
+    python_requires=">=3.11",
     # What the library, the nodes and contingency-bag need (package.xml lists the same by
     # rosdep key). Policies act in numpy from safetensors weights: torch is for training only.
     install_requires=[
@@ -59,11 +59,15 @@ setup(
         # viewer_node (contingency-stack --view): the Foxglove WebSocket server. websockets is
         # the independent protocol client of test/test_viewer.py and bench/viewer.py.
         "view": ["foxglove-sdk>=0.30", "websockets>=12"],
+        "sumo": ["eclipse-sumo==1.28.0", "libsumo==1.28.0", "sumolib==1.28.0", "traci==1.28.0"],
+        # contingency-eval --controllers pomcp (contingency_ros/baselines/pomcp.py).
+        "baselines": ["pomdp-py==1.3.5.1"],
     },
     zip_safe=True,
     maintainer="contingency_ros developers",
     maintainer_email="dev@contingency-ros.invalid",
     license="Apache-2.0",
+    license_files=["LICENSE", "NOTICE"],
     entry_points={
         "console_scripts": [
             "contingency-demo = contingency_ros.cli.demo:main",

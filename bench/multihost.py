@@ -4,13 +4,16 @@ Hosts (namespaces ``<prefix>-<host>``, each with its own address on a private /2
 one veth ``eth0`` into the bridge ``<prefix>-br``, and its own working directory holding only
 what that host needs):
 
-  sim       sim_node and recorder_node   config/stack.yaml (the recorder writes bags/ there)
-  pistar    policy_node pi_star          config/stack.yaml, models/pi_star.{safetensors,json}
-  pi1       policy_node pi1              config/stack.yaml, models/pi1_rbinit.{safetensors,json}
-  planner   planner_node                 config/stack.yaml (no weights: it mirrors them from
-                                         the policies' latched /policy/<name>/weights topics)
-  console   this bench's observer        config/stack.yaml (the StackMonitor and the probe of
-                                         bench/ros_loop.py, as contingency-stack runs them)
+  sim       sim_node and recorder_node   config/paper_pair.yaml (the recorder writes bags/ there)
+  pistar    policy_node pi_star          config/paper_pair.yaml, models/pi_star.{safetensors,json}
+  pi1       policy_node pi1_rbinit       config/paper_pair.yaml, models/pi1_rbinit.{safetensors,
+                                         json}
+  planner   planner_node                 config/paper_pair.yaml (no weights: it mirrors them
+                                         from the policies' latched /policy/<name>/weights)
+  console   this bench's observer        config/paper_pair.yaml (the StackMonitor and the probe
+                                         of bench/ros_loop.py, as contingency-stack runs them)
+
+The stack is the paper's pair (config/paper_pair.yaml), one host per policy.
 
 Every node and the observer use one ROS domain of their own (--domain), discovery beyond the
 host (ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET: SPDP multicast on the bridge, or --discovery static:
@@ -60,7 +63,7 @@ from typing import Any
 
 BENCH_DIR = Path(__file__).resolve().parent
 SOURCE_ROOT = BENCH_DIR.parent
-CONFIG = Path("config") / "stack.yaml"
+CONFIG = Path("config") / "paper_pair.yaml"   # the paper's pair: one host per policy
 TARGETS = {"multihost_decisions_per_s": ">= 150", "equal_to_single_host": "true",
            "commands_missed_after_cut": "0"}
 WORKER_STOP_S = 40.0       # wall s a worker gets to stop its stack after a SIGINT
@@ -97,11 +100,11 @@ class Host:
 HOSTS = (
     Host("sim", 11, ("sim_node", "recorder_node")),
     Host("pistar", 12, ("policy_pi_star",), ("pi_star",)),
-    Host("pi1", 13, ("policy_pi1",), ("pi1_rbinit",)),
+    Host("pi1", 13, ("policy_pi1_rbinit",), ("pi1_rbinit",)),
     Host("planner", 14, ("planner_node",)),
     Host("console", 20, ()),
 )
-POLICY_HOSTS = {"pi_star": "pistar", "pi1": "pi1"}
+POLICY_HOSTS = {"pi_star": "pistar", "pi1_rbinit": "pi1"}     # policy name: its host
 
 
 class BenchError(RuntimeError):
@@ -320,7 +323,7 @@ def worker(spec: dict[str, Any]) -> int:
     if hosts:
         # Each policy host's own copy (absolute: a relative path not found in the working
         # directory would be looked up in the source tree).
-        for node, ckpt in (("policy_pi_star", "pi_star"), ("policy_pi1", "pi1_rbinit")):
+        for node, ckpt in (("policy_pi_star", "pi_star"), ("policy_pi1_rbinit", "pi1_rbinit")):
             argv += ["--set", f"{node}.checkpoint={hosts[node]['dir']}/models/{ckpt}"]
     else:
         argv += ["--models", str(SOURCE_ROOT / "models")]

@@ -1,8 +1,8 @@
 """The ROS 2 stack's loop through real DDS: lockstep throughput, observation->command latency,
 realtime jitter and the idle stack's CPU.
 
-Three stacks of real processes (sim_node, two policy_nodes, planner_node with M = 200, as
-``contingency-stack`` starts them), each in its own ROS domain:
+Three stacks of real processes (sim_node, one policy_node per policy section of the params
+file, planner_node with M = 200, as ``contingency-stack`` starts them), each in its own ROS domain:
 
 * lockstep: decisions per second over a window while episodes run back to back, with only the
   stack's own monitor listening; then, over a second window, a probe in this process records the
@@ -26,9 +26,11 @@ Three stacks of real processes (sim_node, two policy_nodes, planner_node with M 
   Every run is stopped with SIGINT to its process group (Ctrl-C) once the first command
   arrived, and must leave no process behind.
 
-Checkpoints: --models DIR (default models/ if its pi_star and pi1_rbinit fit the scenario, else
-random-weight policies written to a temporary directory; the weights change the episodes, hence
-how often the belief's support is enumerated, not the machinery's cost per message).
+The stacks run --params-file (default config/stack.yaml: pi*, pi1 + init. and pi2 + init.;
+config/paper_pair.yaml is the paper's pair). Checkpoints: --models DIR (default models/ if every
+checkpoint the params file names fits the scenario, else random-weight policies written to a
+temporary directory; the weights change the episodes, hence how often the belief's support is
+enumerated, not the machinery's cost per message).
 
 Prints a table, then one JSON line with lockstep_decisions_per_s, obs_to_cmd_p99_ms,
 realtime_jitter_p99_ms, stack_episode0_s and launch_episode0_s (start to episode 0 driven by
@@ -54,11 +56,11 @@ from typing import Any
 
 import numpy as np
 
-from contingency_ros.cli.stack import Stack, build_parser
+from contingency_ros.cli.stack import DEFAULT_CONFIG, Stack, build_parser
 from contingency_ros.ros.paths import SOURCE_ROOT
 
-TARGETS = {"lockstep_decisions_per_s": ">= 150", "realtime_jitter_p99_ms": "<= 5",
-           "first_command_s": "<= 3"}
+TARGETS = {"lockstep_decisions_per_s": ">= 300", "obs_to_cmd_p99_ms": "<= 5",
+           "realtime_jitter_p99_ms": "<= 5", "first_command_s": "<= 3"}
 DEFAULT_LAUNCH_VENV = SOURCE_ROOT / ".venv" / "ros2cli-test-venv"
 
 
@@ -77,21 +79,21 @@ def cpu_shares(stack: Stack, window_s: float) -> dict[str, float]:
     return {p.name: 100.0 * (cpu_seconds(p.pid) - before[p.name]) / dt for p in stack.procs}
 
 
-def make_models(directory: Path) -> Path:
-    from contingency_ros.ros.testing import write_checkpoints
+def make_models(directory: Path, params_file: Path) -> Path:
+    from contingency_testing.stack import stack_checkpoints, write_checkpoints
 
-    return write_checkpoints(directory, [("pi_star", "optimal", 0),
-                                         ("pi1_rbinit", "contingency", 1)])
+    return write_checkpoints(directory, stack_checkpoints(params_file))
 
 
-def shipped_models() -> Path | None:
-    """models/ if both of the stack's checkpoints there fit the scenario in use."""
+def shipped_models(params_file: Path) -> Path | None:
+    """models/ if every checkpoint the params file names is there and fits the scenario."""
     from contingency_ros.checkpoint import CheckpointError, load_checkpoint
     from contingency_ros.scenario import load_scenario
+    from contingency_testing.stack import stack_checkpoints
 
     shipped = SOURCE_ROOT / "models"
     try:
-        for name in ("pi_star", "pi1_rbinit"):
+        for name, _, _ in stack_checkpoints(params_file):
             load_checkpoint(shipped / f"{name}.safetensors", load_scenario())
     except CheckpointError as exc:
         print(f"not using {shipped}: {exc}", file=sys.stderr)
@@ -134,7 +136,8 @@ class Probe:
 
 
 def run_stack(args: argparse.Namespace, extra: list[str], domain: int) -> Stack:
-    ns = build_parser().parse_args(["--models", str(args.models), "--episodes", "0",
+    ns = build_parser().parse_args(["--config", str(args.params_file),
+                                    "--models", str(args.models), "--episodes", "0",
                                     "--domain-id", str(domain), "--log-dir",
                                     str(Path(args.log_dir) / f"domain{domain}"), *extra])
     from contingency_ros.ros import paths
@@ -241,7 +244,7 @@ class CommandProbe:
 
 def _reset_sigint() -> None:
     # Started from a non-interactive shell with `&`, SIGINT may be ignored here and in every
-    # child: `ros2 launch` would never see the Ctrl-C (ROS_NOTES).
+    # child: `ros2 launch` would never see the Ctrl-C.
     signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
@@ -319,17 +322,10 @@ def launch_venv(path: Path) -> tuple[Path | None, str]:
                       "the ros2 tools kit with a non-editable install), or pass --launch-venv")
     if not (path / "share" / "contingency_ros" / "launch" / "contingency.launch.py").exists():
         return None, f"{path} has no non-editable install of contingency_ros (scripts/install.sh)"
-    try:
-        sys.path.insert(0, str(SOURCE_ROOT / "test"))
-        from test_ros2_cli import _inputs_key
-
-        stamp_file = path / ".ros2cli-test-inputs"
-        stamp = stamp_file.read_text().strip() if stamp_file.exists() else ""
-        note = ("its install matches the checkout" if stamp == _inputs_key() else
-                "installed from an earlier state of the checkout (test_ros2_cli.py refreshes it)")
-    except Exception as exc:     # the test module moved: the venv still runs
-        note = f"freshness unknown ({type(exc).__name__})"
-    return path, note
+    installed = path / "share" / "contingency_ros" / "package.xml"
+    when = time.strftime("%Y-%m-%d %H:%M", time.localtime(installed.stat().st_mtime))
+    return path, (f"installed {when}; test/test_ros2_cli.py reinstalls it when the checkout "
+                  "changes")
 
 
 def launch_env(venv: Path, domain: int, log_dir: Path) -> dict[str, str]:
@@ -360,7 +356,8 @@ def startup(args: argparse.Namespace) -> dict[str, Any]:
         d.mkdir(parents=True, exist_ok=True)
         env = {k: v for k, v in os.environ.items() if k != "ROS_DOMAIN_ID"}
         env.update(ROS_LOG_DIR=str(d / "ros"), PYTHONUNBUFFERED="1")
-        argv = [str(stack_bin), "--episodes", "0", "--domain-id", str(domain + i),
+        argv = [str(stack_bin), "--config", str(args.params_file), "--episodes", "0",
+                "--domain-id", str(domain + i),
                 "--log-dir", str(d / "nodes")]
         if args.models is not None:
             argv += ["--models", str(args.models)]
@@ -377,7 +374,8 @@ def startup(args: argparse.Namespace) -> dict[str, Any]:
     for i in range(args.startup_runs):
         d = root / f"launch{i}"
         d.mkdir(parents=True, exist_ok=True)
-        argv = [str(venv / "bin" / "ros2"), "launch", "contingency_ros", "contingency.launch.py"]
+        argv = [str(venv / "bin" / "ros2"), "launch", "contingency_ros", "contingency.launch.py",
+                f"params_file:={args.params_file.resolve()}"]
         probe_s, episode0_s = time_to_first_command(
             argv, launch_env(venv, domain + i, d / "ros"), domain + i, d, d / "out.log",
             args.startup_timeout)
@@ -398,7 +396,13 @@ def print_table(rows: Sequence[tuple[str, str, str]]) -> None:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--models", type=Path, default=None)
+    ap.add_argument("--params-file", type=Path, default=SOURCE_ROOT / DEFAULT_CONFIG,
+                    help="the stack's ROS params file, for every stack measured (default "
+                         f"{DEFAULT_CONFIG}: the default stack; config/paper_pair.yaml runs "
+                         "the paper's pair)")
+    ap.add_argument("--models", type=Path, default=None,
+                    help="checkpoint folder (default models/ when every checkpoint the params "
+                         "file names fits the scenario, else random-weight policies)")
     ap.add_argument("--window-s", type=float, default=8.0, help="measurement windows (s)")
     ap.add_argument("--warmup-s", type=float, default=3.0)
     ap.add_argument("--realtime-s", type=float, default=20.0)
@@ -415,7 +419,8 @@ def main() -> int:
     args = ap.parse_args()
     tmp = tempfile.TemporaryDirectory(prefix="ros-loop-")
     if args.models is None:
-        args.models = shipped_models() or make_models(Path(tmp.name))
+        args.models = (shipped_models(args.params_file)
+                       or make_models(Path(tmp.name), args.params_file))
     args.log_dir = args.log_dir or tmp.name
     ls = lockstep(args)
     rt = realtime(args)
@@ -445,7 +450,7 @@ def main() -> int:
         ("lockstep decisions/s (M = 200)", f"{ls['decisions_per_s']:.1f}",
          TARGETS["lockstep_decisions_per_s"]),
         ("obs -> command latency p50 (ms)", f"{pct(lat, 50):.2f}", ""),
-        ("obs -> command latency p99 (ms)", f"{pct(lat, 99):.2f}", ""),
+        ("obs -> command latency p99 (ms)", f"{pct(lat, 99):.2f}", TARGETS["obs_to_cmd_p99_ms"]),
         (f"realtime 10 Hz tick jitter p99 (ms, {late.size} ticks)", f"{pct(late, 99):.2f}",
          TARGETS["realtime_jitter_p99_ms"]),
         ("realtime 10 Hz tick jitter p50 (ms)", f"{pct(late, 50):.2f}", ""),

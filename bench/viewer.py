@@ -4,7 +4,7 @@ The realtime stack at 10 Hz (``contingency-stack --mode realtime --view``,
 ``sim_node.realtime_rate_hz=10.0``; markers every ``marker_period_s`` = 0.2 s), episodes
 running: the viewer process's CPU (utime + stime from /proc/<pid>/stat, every thread of it,
 the foxglove-sdk server's included) over a window with no client connected, then over a window
-with one client (``contingency_ros.ros.ws_client``, written to the published protocol)
+with one client (``contingency_testing.ws_client``, written to the published protocol)
 subscribed to every channel and reading every frame, as the Foxglove app would (it does not
 decode them: that is the app's work, not the viewer's).
 
@@ -45,17 +45,16 @@ def free_port() -> int:
 
 
 def make_models(directory: Path) -> Path:
-    from contingency_ros.ros.testing import write_checkpoints
+    from contingency_testing.stack import stack_checkpoints, write_checkpoints
 
-    return write_checkpoints(directory, [("pi_star", "optimal", 0),
-                                         ("pi1_rbinit", "contingency", 1)])
+    return write_checkpoints(directory, stack_checkpoints())      # config/stack.yaml's
 
 
 class Reader:
     """One protocol client subscribed to every advertised channel, reading in a thread."""
 
     def __init__(self, port: int) -> None:
-        from contingency_ros.ros.ws_client import FoxgloveClient
+        from contingency_testing.ws_client import FoxgloveClient
 
         self.client = FoxgloveClient(f"ws://127.0.0.1:{port}")
         channels = self.client.wait_for_topics({"/sim/markers", "/view/belief"}, 20.0)

@@ -9,7 +9,7 @@ import hashlib as _hashlib
 import os as _os
 from pathlib import Path as _Path
 
-__version__ = "0.4.0"
+__version__ = "0.5.0"
 
 
 def _numba_cache_dir() -> str:

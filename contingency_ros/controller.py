@@ -69,7 +69,8 @@ class HierarchicalController:
         else:
             decision = self.planner.decide(
                 estimate.state, estimate.belief, pols, self.rng, estimate.d_std_m,
-                (estimate.d_by_behaviour_m, estimate.v_by_behaviour_mps))
+                (estimate.d_by_behaviour_m, estimate.v_by_behaviour_mps),
+                estimate.model_error)
         observation = self.sim.observation(estimate.state)
         action = int(pols[decision.chosen](observation)[0])
         return ControlStep(action, decision.chosen, decision, estimate, observation)

@@ -125,6 +125,8 @@ def advance_env(
     sensitive: np.ndarray,                            # [N] bool out
     margin: np.ndarray,                               # [N] m added to both ends of target i's
                                                       # collision interval (0: the true one)
+    gap_keeping: np.ndarray,                          # [N] > 0: target i brakes for its leader
+                                                      # only inside IDM's desired gap (0: IDM)
 ) -> bool:
     """One decision (``substeps`` physics sub-steps) of environment ``b``, in place; a collided
     environment is frozen at the collision instant. Returns whether the ego collided.
@@ -132,7 +134,12 @@ def advance_env(
     ``sensitive[i]``: at some sub-step target i's behaviour changed, or would have changed, its
     motion (a cooperative driver's yield condition held, or its speed floor bit). The decision
     is the same for every assignment of behaviours that agrees on the sensitive targets: the
-    planner's rollouts that differ only there share it (``rollouts.py``)."""
+    planner's rollouts that differ only there share it (``rollouts.py``).
+
+    ``gap_keeping[i]`` > 0 replaces IDM's interaction term −a (s*/g)² by −a ((s*/g)² − 1)⁺: a
+    follower that keeps its speed while its gap g is at least the desired gap s* (as a
+    Krauss driver keeps v·τ), where IDM brakes already near it. The planner's rollouts use it for
+    targets whose motion its model did not predict; the simulator never does."""
     (table_ds, substeps_f, dt, ego_v_max, length, coop_speed, coop_decel, idm_a, idm_b_sqrt2,
      idm_b_max, idm_T, idm_s0, idm_delta) = (
         params[P_TABLE_DS], params[P_SUBSTEPS], params[P_DT], params[P_EGO_V_MAX],
@@ -182,7 +189,11 @@ def advance_env(
                 if dyn < 0.0:
                     dyn = 0.0
                 s_star = idm_s0 + dyn
-                free -= idm_a * (s_star / gap) * (s_star / gap)
+                r = s_star / gap
+                if gap_keeping[i] <= 0.0:
+                    free -= idm_a * r * r
+                elif r > 1.0:
+                    free -= idm_a * (r * r - 1.0)
             if free < -idm_b_max:
                 free = -idm_b_max
             elif free > idm_a:
@@ -242,7 +253,7 @@ def step_kernel(
             continue
         collided_out[b] = advance_env(b, ego_s, ego_v, tgt_d, tgt_v, tgt_v_desired, behaviour,
                                       ego_accel[b], table_lo, table_hi, params, acc, sensitive,
-                                      no_margin)
+                                      no_margin, no_margin)
         # Episode bookkeeping: reward -5 on collision (terminal), -0.1 otherwise; success once
         # the ego reaches the goal; truncation at the episode limit if neither happened.
         decision_index[b] += 1

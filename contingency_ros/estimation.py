@@ -37,23 +37,28 @@ speed within epsilon_v; p(mu | tau) is uniform over what is left.
 
 ``privileged=True`` is the ablation that knows what no vehicle knows: every target (also out of
 range), its true desired speed, no filtering (the readings as they are), and the epsilon_v
-filter — the planner as it was before the perception boundary existed.
+filter — the planner without the perception boundary.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
+from . import model_error
 from .belief import Belief
 from .estimation_kernel import predict_hypotheses, summarize_tracks, update_tracks
+from .model_error import ModelErrorReport
 from .perception import PerceivedScene
 from .simulator import SimState, Simulator
 
 FloatArray = NDArray[np.float64]
 P_FLOOR = 1e-6        # no behaviour's probability falls below this: evidence can revive it
+V0_FLOOR = 0.5        # m/s: no desired-speed hypothesis below this (the IDM divides by it)
+_PRIOR_GRID = 481     # points of the fine grid the spawn posterior's quantiles are read from
 
 
 @dataclass(frozen=True)
@@ -67,6 +72,7 @@ class SceneEstimate:
     v_std_mps: FloatArray           # [n]
     d_by_behaviour_m: FloatArray    # [n, 2] the estimate of d given b = 0, 1
     v_by_behaviour_mps: FloatArray  # [n, 2]
+    model_error: ModelErrorReport   # which targets' readings leave the model
 
 
 @dataclass
@@ -79,10 +85,17 @@ class _Tracks:
     v0: FloatArray                  # [n, G] desired-speed hypotheses
     w: FloatArray                   # [n, 2, G] joint posterior over (b, v0)
     support: NDArray[np.bool_]      # [n, 2] consistency filter's sets (update = consistency)
+    p_outside: FloatArray           # [n] p(v0 outside the spawn range | first reading)
+    cusum: FloatArray               # [n] CUSUM of the innovations' model-error evidence
+    score: FloatArray               # [n] model-error score now (> 0: flagged)
+    unexplained: NDArray[np.bool_]  # [n] flagged by either model-error test (latched)
+    unpredicted: NDArray[np.bool_]  # [n] flagged by the motion test (latched)
 
     def take(self, index: NDArray[np.int64]) -> _Tracks:
         return _Tracks(self.ids[index], self.x[index], self.cov[index], self.v0[index],
-                       self.w[index], self.support[index])
+                       self.w[index], self.support[index], self.p_outside[index],
+                       self.cusum[index], self.score[index], self.unexplained[index],
+                       self.unpredicted[index])
 
     def moments(self) -> tuple[FloatArray, FloatArray, FloatArray]:
         """The mixture's (d, v) [n, 2]; (d, v) given each behaviour [n, 2, 2] (track, b,
@@ -115,21 +128,33 @@ class SceneEstimator:
         self.g = 1 if privileged else cfg.desired_speed_hypotheses
         t = sim.scenario.targets
         self.v0_min, self.v0_max = t.desired_speed_min_mps, t.desired_speed_max_mps
+        # The desired-speed prior: the spawn range, and (mass eps) a wider range around it.
+        self.v0_wide_min = max(self.v0_min - cfg.desired_speed_prior_margin_mps, V0_FLOOR)
+        self.v0_wide_max = self.v0_max + cfg.desired_speed_prior_margin_mps
+        self.v0_outside = cfg.desired_speed_outside_prior
+        self.error_inflation = cfg.model_error_inflation
+        self.error_threshold = cfg.model_error_threshold
         self.dt = sim.scenario.timing.decision_dt_s
+        self.noise_n0 = cfg.noise_prior_readings
         self._tracks: _Tracks | None = None
         self._previous: PerceivedScene | None = None
+        self._noise_sum = np.zeros(2)
+        self._noise_count = np.zeros(2)
 
     def reset(self) -> None:
         self._tracks = None
         self._previous = None
+        self._noise_sum = np.zeros(2)
+        self._noise_count = np.zeros(2)
 
     # ------------------------------------------------------------------------- priors
     def _new_tracks(self, scene: PerceivedScene, index: NDArray[np.int64],
                     truth: SimState | None) -> _Tracks:
-        """Tracks of targets seen for the first time. Their desired-speed hypotheses are the
-        quantile mid-points of the scenario's uniform prior; a target read at decision 0 has
-        just spawned cruising at its desired speed, so under hypothesis v0_g its speed *is*
-        v0_g (the reading weighs the hypotheses), and an exact reading is every hypothesis."""
+        """Tracks of targets seen for the first time. A target read at decision 0 has just
+        spawned cruising at its desired speed, so under hypothesis v0_g its speed *is* v0_g:
+        its hypotheses are the quantile mid-points of the posterior given that reading
+        (``_spawn_hypotheses``; an exact reading is every hypothesis). A target first seen
+        later starts from the quantile mid-points of the scenario's uniform prior."""
         n, g = index.size, self.g
         ids = scene.target_id[index]
         d, v = scene.target_d_m[index], scene.target_v_mps[index]
@@ -137,11 +162,13 @@ class SceneEstimator:
         lo, hi = self.v0_min, self.v0_max
         grid = lo + (np.arange(g) + 0.5) / g * (hi - lo)                            # [G]
         at_spawn = scene.decision == 0
+        p_out = np.zeros(n)
         if truth is not None:
             v0 = truth.target_desired_v_mps[0, ids][:, None].copy()
+        elif at_spawn:
+            v0, p_out = self._spawn_hypotheses(v, v_var)
         else:
-            exact = at_spawn & (v_var == 0.0)
-            v0 = np.where(exact[:, None], np.clip(v, lo, hi)[:, None], grid[None, :])
+            v0 = np.broadcast_to(grid[None, :], (n, g)).copy()
         x = np.empty((n, 2, g, 2))
         x[..., 0] = d[:, None, None]
         x[..., 1] = v[:, None, None]
@@ -150,14 +177,46 @@ class SceneEstimator:
         cov[..., 1, 1] = v_var[:, None, None]
         w = np.full((n, 2, g), 0.5 / g)
         if at_spawn and truth is None:
+            # Under hypothesis v0_g a target just spawned cruises at v0_g: its speed is v0_g.
             noisy = v_var > 0.0
             x[noisy, :, :, 1] = v0[noisy][:, None, :]
             cov[noisy, :, :, 1, 1] = 0.0
-            # The first reading's likelihood under each hypothesis.
-            err = (v[noisy, None] - v0[noisy]) ** 2 / v_var[noisy, None]            # [k, G]
-            lw = np.exp(-0.5 * (err - err.min(axis=1, keepdims=True)))
-            w[noisy] = 0.5 * (lw / lw.sum(axis=1, keepdims=True))[:, None, :]
-        return _Tracks(ids.copy(), x, cov, v0, w, np.ones((n, 2), dtype=bool))
+        cusum = np.zeros(n)
+        score = model_error.scores(p_out, cusum, self.error_threshold)
+        return _Tracks(ids.copy(), x, cov, v0, w, np.ones((n, 2), dtype=bool), p_out, cusum,
+                       score, score > 0.0, np.zeros(n, dtype=bool))
+
+    def _spawn_hypotheses(self, v: FloatArray, v_var: FloatArray,
+                          ) -> tuple[FloatArray, FloatArray]:
+        """[n, G] desired-speed hypotheses of targets first read at decision 0: the quantile
+        mid-points of the posterior p(v0 | v_obs) ~ p(v0) N(v_obs; v0, sigma_v^2), with the
+        prior p(v0) = (1 - eps) U[spawn range] + eps U[wide range] (equally weighted). An
+        exact reading is its own desired speed, wherever it lies in the wide range. Also
+        each target's posterior mass on the wide component, p_out (``model_error``)."""
+        g = self.g
+        lo_w, hi_w = self.v0_wide_min, self.v0_wide_max
+        v0 = np.repeat(np.clip(v, lo_w, hi_w)[:, None], g, axis=1)
+        p_out = ((v < self.v0_min) | (v > self.v0_max)).astype(np.float64)
+        noisy = v_var > 0.0
+        if not noisy.any():
+            return v0, p_out
+        u = np.linspace(lo_w, hi_w, _PRIOR_GRID)                                    # [K]
+        step = u[1] - u[0]
+        inside = (u >= self.v0_min - 0.5 * step) & (u <= self.v0_max + 0.5 * step)
+        if not inside.any():                                    # pragma: no cover
+            inside[np.argmin(np.abs(u - self.v0_min))] = True
+        outside = np.full(u.size, self.v0_outside / u.size)
+        prior = (1.0 - self.v0_outside) * inside / inside.sum() + outside           # [K]
+        err = (v[noisy, None] - u[None, :]) ** 2 / v_var[noisy, None]               # [k, K]
+        like = np.exp(-0.5 * (err - err.min(axis=1, keepdims=True)))
+        post = prior[None, :] * like
+        cdf = np.cumsum(post, axis=1)
+        total = cdf[:, -1:]
+        p_out[noisy] = (like @ outside) / total[:, 0]
+        cdf /= total
+        q = (np.arange(g) + 0.5) / g
+        v0[noisy] = np.array([np.interp(q, c, u) for c in cdf])
+        return v0, p_out
 
     # ------------------------------------------------------------------------- update
     def applied_action(self, scene: PerceivedScene) -> int:
@@ -180,6 +239,8 @@ class SceneEstimator:
         restart = (prev is None or tracks is None or scene.decision == 0
                    or scene.episode != prev.episode or scene.decision != prev.decision + 1)
         if restart:
+            self._noise_sum[:] = 0.0
+            self._noise_count[:] = 0.0
             tracks = self._new_tracks(scene, np.arange(scene.target_count), truth)
         else:
             assert prev is not None and tracks is not None
@@ -213,6 +274,8 @@ class SceneEstimator:
         z_all[k_old, 0], z_all[k_old, 1] = scene.target_d_m[old], scene.target_v_mps[old]
         z_var[k_old, 0] = scene.target_d_var_m2[old]
         z_var[k_old, 1] = scene.target_v_var_m2ps2[old]
+        stated = z_var.copy()
+        z_var *= self.noise_scale[None, :]
         pred = np.empty((n, 2, self.g, 2))
         if n:
             sim = self.sim
@@ -227,15 +290,48 @@ class SceneEstimator:
         w = np.ascontiguousarray(tracks.w[k_old])
         x_new = np.empty((k_old.size, 2, self.g, 2))
         p_new = np.empty((k_old.size, 2, self.g, 2, 2))
+        innov = np.empty((k_old.size, 5))
         update_tracks(x_h, z, r, np.ascontiguousarray(tracks.cov[k_old]), w, self.dt,
-                      self.q_var, self.log_kappa, P_FLOOR, self.privileged, x_new, p_new)
+                      self.q_var, self.log_kappa, P_FLOOR, self.privileged, x_new, p_new, innov)
+        nis = innov[:, 0]
+        self._learn_noise(innov, np.ascontiguousarray(stated[k_old]))
         support = tracks.support[k_old].copy()
         if self.update_rule == "consistency":
             support = self._consistent(support, x_h, z)
-        carried = _Tracks(tracks.ids[k_old], x_new, p_new, tracks.v0[k_old], w, support)
+        p_out = tracks.p_outside[k_old]
+        cusum = model_error.cusum(tracks.cusum[k_old],
+                                  model_error.innovation_llr(nis, self.error_inflation))
+        score = model_error.scores(p_out, cusum, self.error_threshold)
+        flagged = tracks.unexplained[k_old] | (score > 0.0)
+        unpredicted = tracks.unpredicted[k_old] | (cusum > self.error_threshold)
+        carried = _Tracks(tracks.ids[k_old], x_new, p_new, tracks.v0[k_old], w, support,
+                          p_out, cusum, score, flagged, unpredicted)
         if old.all():
             return carried
         return _concat(carried, self._new_tracks(scene, np.flatnonzero(~old), truth))
+
+    @property
+    def noise_scale(self) -> FloatArray:
+        """[2] the factors (d, v) by which the readings' variances are taken to exceed what
+        the sensor states: alpha_c = max(1, (n0 + sum (e_c^2 - A_c) / R_c) / (n0 + n)) over
+        the episode's n readings so far with R_c > 0 (covariance matching on the innovations
+        e of each track's best hypothesis, A its predicted variance; n0 =
+        ``belief.noise_prior_readings``). 1 until readings say otherwise, and always with
+        exact readings."""
+        if self.privileged:
+            return np.ones(2)
+        return np.maximum(1.0, (self.noise_n0 + self._noise_sum)
+                          / (self.noise_n0 + self._noise_count))
+
+    def _learn_noise(self, innov: FloatArray, stated: FloatArray) -> None:
+        if not stated.any():
+            return
+        for c in range(2):
+            has = stated[:, c] > 0.0
+            if has.any():
+                e, a = innov[has, 1 + c], innov[has, 3 + c]
+                self._noise_sum[c] += float(np.sum((e * e - a) / stated[has, c]))
+                self._noise_count[c] += int(has.sum())
 
     def _consistent(self, support: NDArray[np.bool_], x_h: FloatArray,
                     z: FloatArray) -> NDArray[np.bool_]:
@@ -265,14 +361,16 @@ class SceneEstimator:
             belief = Belief(p_b, self.threshold)
         state = self._model_state(scene.ego_s_m, scene.ego_v_mps, scene.decision, x, v0_mean)
         std = np.sqrt(np.maximum(var, 0.0))
+        report = ModelErrorReport(tracks.score.copy(), tracks.unexplained.copy(),
+                                  tracks.unpredicted.copy())
         return SceneEstimate(state, belief, tracks.ids.copy(), std[:, 0].copy(),
-                             std[:, 1].copy(), by_b[:, :, 0].copy(), by_b[:, :, 1].copy())
+                             std[:, 1].copy(), by_b[:, :, 0].copy(), by_b[:, :, 1].copy(),
+                             report)
 
 
 def _concat(a: _Tracks, b: _Tracks) -> _Tracks:
-    return _Tracks(np.concatenate([a.ids, b.ids]), np.concatenate([a.x, b.x]),
-                   np.concatenate([a.cov, b.cov]), np.concatenate([a.v0, b.v0]),
-                   np.concatenate([a.w, b.w]), np.concatenate([a.support, b.support]))
+    return _Tracks(*(np.concatenate([getattr(a, f.name), getattr(b, f.name)])
+                     for f in dataclasses.fields(_Tracks)))
 
 
 def _complete_with_truth(scene: PerceivedScene, truth: SimState) -> PerceivedScene:

@@ -38,7 +38,7 @@ def _step_hypotheses(
         v0_row[0, j] = v0[j, gi]
         b_row[0, j] = b
     advance_env(0, es, ev, d_row, v_row, v0_row, b_row, ego_accel, table_lo, table_hi,
-                params, acc, sensitive, no_margin)
+                params, acc, sensitive, no_margin, no_margin)
 
 
 @numba.njit(cache=True, nogil=True)
@@ -110,6 +110,9 @@ def update_tracks(
     dt: float, q: np.ndarray, log_kappa: float, p_floor: float, raw_state: bool,
     x_out: np.ndarray,        # [m, 2, G, 2] out: state estimate under each hypothesis
     cov_out: np.ndarray,      # [m, 2, G, 2, 2] out
+    innov_out: np.ndarray,    # [m, 5] out: of the hypothesis with the smallest normalised
+                              #     innovation squared nu = (z - x_h)^T S_h^-1 (z - x_h): nu,
+                              #     the innovation (d, v) and A_h's diagonal (d, v)
 ) -> None:
     """Robust Bayes over the hypotheses, and each hypothesis's own Kalman correction.
     ``raw_state``: the state is the reading itself (the privileged ablation)."""
@@ -117,6 +120,7 @@ def update_tracks(
     log_l = np.empty((2, g))
     for t in range(m):
         top = -np.inf
+        innov_out[t, 0] = np.inf
         for b in range(2):
             for gi in range(g):
                 # Propagated covariance A = F P F^T + Q, F = [[1, -dt], [0, 1]].
@@ -129,8 +133,14 @@ def update_tracks(
                 i00, i01, i11 = s11 / det, -s01 / det, s00 / det
                 e0 = z[t, 0] - pred[t, b, gi, 0]
                 e1 = z[t, 1] - pred[t, b, gi, 1]
-                val = -0.5 * (e0 * e0 * i00 + 2.0 * e0 * e1 * i01 + e1 * e1 * i11
-                              + math.log(det))
+                nis = e0 * e0 * i00 + 2.0 * e0 * e1 * i01 + e1 * e1 * i11
+                if nis < innov_out[t, 0]:
+                    innov_out[t, 0] = nis
+                    innov_out[t, 1] = e0
+                    innov_out[t, 2] = e1
+                    innov_out[t, 3] = a00
+                    innov_out[t, 4] = a11
+                val = -0.5 * (nis + math.log(det))
                 log_l[b, gi] = val
                 if val > top:
                     top = val

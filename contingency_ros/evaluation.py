@@ -3,40 +3,70 @@ more: pi2_rbinit, the second contingency policy with replay-buffer initialisatio
 H-control + init. with both contingency policies with init. (pi*, pi1_rbinit, pi2_rbinit; the
 planner takes any number of policies).
 
-Each run (seed) samples ``configs`` configurations — every target's behaviour drawn uniformly
-from {cooperative, aggressive}, initial positions from the scenario's distribution — and every
-controller drives the same ones. Success rate counts episodes that leave the intersection without
-collision; the average score is over successful episodes only, as in the paper.
+Each run (seed) samples ``configs`` configurations — every target's behaviour drawn from
+{cooperative, aggressive} (aggressive with the world scenario's ``traffic.p_aggressive``, 0.5 in
+the packaged one), initial positions from the world scenario's distribution — and every
+controller drives the same ones. The world the episodes happen in (``EvalSpec.world`` over
+``world_scenario``) and the model the policies and the planner use (``EvalSpec.scenario``) are
+separate: a world-only change leaves the model as it is. Success rate counts episodes that
+leave the intersection without collision; the average score is over successful episodes only,
+as in the paper.
+
+Two baselines (``baselines``, docs/baselines.md) drive the same configurations: ``time_margin``,
+gap acceptance on the perceived targets, and ``pomcp``, pomdp-py's POMCP over the planner's
+model and belief. Every controller's entry holds ``initial_states_sha256``, a digest of the
+initial states its episodes started from (equal across controllers), and, where decisions are
+timed one by one (H-control and the baselines), ``decision_ms_p50``/``_p99`` (wall) and
+``decision_cpu_ms_p50``/``_p99`` (this process's CPU time).
 """
 
 from __future__ import annotations
 
+import hashlib
 import os
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from .baselines import (
+    BASELINE_POLICIES,
+    BASELINES,
+    POMCP,
+    TIME_MARGIN,
+    PomcpParams,
+    TimeMarginParams,
+    TimeMarginRule,
+    run_baseline,
+)
 from .checkpoint import load_policy
 from .episodes import (
     EpisodeResult,
     Summary,
     run_hcontrol,
     run_policy,
+    run_policy_in_world,
     sample_initial_configurations,
 )
 from .estimation import SceneEstimator
 from .planner import ContingencyPlanner, Policy
-from .scenario import Scenario
+from .scenario import Scenario, ScenarioError
 from .simulator import Simulator
+from .worlds import WORLDS, PackagedWorld, WorldError, make_world
 
 CONTROLLERS = ("pi_star", "pi1", "pi1_rbinit", "hcontrol", "hcontrol_rbinit")   # Table 1's
-SECOND = "pi2_rbinit"       # the second contingency policy with init., alone
-TWO = "hcontrol_rbinit2"    # H-control + init. with two contingency policies (pi1, pi2 + init.)
+PI2_RBINIT = "pi2_rbinit"   # the second contingency policy, pi2 + init., alone
+# H-control + init. over pi*, pi1 + init. and pi2 + init. (the recommended controller)
+HCONTROL_RBINIT_PI2 = "hcontrol_rbinit_pi1_pi2"
+# Former controller names, each mapped to today's: --controllers accepts them, and results
+# files written before a rename (docs/results/**/*.json keep "hcontrol_rbinit2") are read
+# through canonical_result, so every reader of results JSON sees today's names only.
+CONTROLLER_ALIASES = {"hcontrol_rbinit2": HCONTROL_RBINIT_PI2}
 PRIVILEGED = "hcontrol_rbinit_privileged"   # the ablation: the planner with the truth's help
+SUMO_DRIVER = "sumo_driver"     # the ego driven by SUMO's own driver (world: sumo only)
 LABELS = {
     "pi_star": "π*",
     "pi1": "π1 without replay buffer init.",
@@ -44,8 +74,11 @@ LABELS = {
     "hcontrol": "H-control without replay buffer init.",
     "hcontrol_rbinit": "H-control with replay buffer init.",
     PRIVILEGED: "H-control with replay buffer init., privileged inputs (ablation)",
-    SECOND: "π2 with replay buffer init.",
-    TWO: "H-control with replay buffer init., two contingency policies (π1, π2)",
+    PI2_RBINIT: "π2 with replay buffer init.",
+    HCONTROL_RBINIT_PI2: "H-control with replay buffer init., two contingency policies (π1, π2)",
+    SUMO_DRIVER: "SUMO's own driver and junction model",
+    TIME_MARGIN: "Time-margin gap acceptance (baseline)",
+    POMCP: "POMCP, pomdp-py (baseline)",
 }
 PAPER_TABLE1 = {   # (success rate, average score), Lecerf et al., Table 1
     "pi_star": (0.496, -1.200),
@@ -54,17 +87,45 @@ PAPER_TABLE1 = {   # (success rate, average score), Lecerf et al., Table 1
     "hcontrol": (0.890, -1.380),
     "hcontrol_rbinit": (1.000, -1.238),
 }
+POLICY_FREE = (SUMO_DRIVER, TIME_MARGIN)    # controllers that load no checkpoint
 HCONTROL_POLICIES = {"hcontrol": ("pi_star", "pi1"), "hcontrol_rbinit": ("pi_star", "pi1_rbinit"),
                      PRIVILEGED: ("pi_star", "pi1_rbinit"),
-                     TWO: ("pi_star", "pi1_rbinit", "pi2_rbinit")}
-DEFAULT_CONTROLLERS = (*CONTROLLERS, SECOND, TWO)
-KNOWN_CONTROLLERS = (*DEFAULT_CONTROLLERS, PRIVILEGED)
-OPTIONAL_CONTROLLERS = (SECOND, TWO)    # left out by default where pi2_rbinit was not trained
+                     HCONTROL_RBINIT_PI2: ("pi_star", "pi1_rbinit", "pi2_rbinit")}
+DEFAULT_CONTROLLERS = (*CONTROLLERS, PI2_RBINIT, HCONTROL_RBINIT_PI2)
+KNOWN_CONTROLLERS = (*DEFAULT_CONTROLLERS, PRIVILEGED, SUMO_DRIVER, *BASELINES)
+# left out by default where pi2_rbinit was not trained
+OPTIONAL_CONTROLLERS = (PI2_RBINIT, HCONTROL_RBINIT_PI2)
+
+
+def canonical_controller(name: str) -> str:
+    """Today's name of a controller: a former name (CONTROLLER_ALIASES) mapped to its current
+    one, any other name unchanged."""
+    return CONTROLLER_ALIASES.get(name, name)
+
+
+def canonical_result(result: Any) -> Any:
+    """A results JSON object (contingency-eval's ``--json``, with or without ``--runs``, or
+    bench/baselines.py's ``rows``) with former controller names replaced by today's: as keys
+    (``controllers``, ``aggregate``, any mapping keyed by controller) and as the value of a
+    ``controller`` field. A new object; key order is kept; the argument is left as it is."""
+    if isinstance(result, dict):
+        return {canonical_controller(k) if isinstance(k, str) else k:
+                canonical_controller(v) if k == "controller" and isinstance(v, str)
+                else canonical_result(v)
+                for k, v in result.items()}
+    if isinstance(result, list):
+        return [canonical_result(v) for v in result]
+    return result
+
+
+# Fields of the world scenario that must equal the model's: the policies act on the model's
+# observation layout and action set, one decision at a time.
+LOCKSTEP_FIELDS = ("observation", "ego.accelerations_mps2", "timing.decision_dt_s")
 
 
 @dataclass(frozen=True)
 class EvalSpec:
-    scenario: Scenario
+    scenario: Scenario                  # the model: what the policies and the planner believe
     models: Path
     seeds: tuple[int, ...]
     configs: int
@@ -72,6 +133,35 @@ class EvalSpec:
     samples: int | None = None          # planner M (default: the scenario's)
     allow_other_scenario: bool = False  # generalisation runs: a scenario the policies weren't
                                         # trained on (observation layout and actions must match)
+    world_scenario: Scenario | None = None   # the world's scenario (None: the model's)
+    world: str = "packaged"             # the world backend (worlds.WORLDS)
+    time_margin: TimeMarginParams = field(default_factory=TimeMarginParams)  # baseline
+    pomcp: PomcpParams = field(default_factory=PomcpParams)   # the pomcp budget
+
+    def __post_init__(self) -> None:    # a former controller name drives as today's
+        object.__setattr__(self, "controllers",
+                           tuple(canonical_controller(c) for c in self.controllers))
+
+    @property
+    def world_scenario_or_model(self) -> Scenario:
+        return self.scenario if self.world_scenario is None else self.world_scenario
+
+
+def check_world_matches_model(world: Scenario, model: Scenario) -> None:
+    """A world scenario the policies cannot drive in: its observation layout, action set or
+    decision period differ from the model's. The error names the field and both values."""
+    w, m = world.to_dict(), model.to_dict()
+    for dotted in LOCKSTEP_FIELDS:
+        a, b = w, m
+        for key in dotted.split("."):
+            a, b = a[key], b[key]
+        if a != b:
+            if isinstance(a, dict):
+                diff = [k for k in a if a[k] != b[k]]
+                dotted, a, b = f"{dotted}.{diff[0]}", a[diff[0]], b[diff[0]]
+            raise ScenarioError(f"world scenario field '{dotted}' = {a!r} differs from the "
+                                f"model's {b!r}: the policies act on the model's observation "
+                                "layout and actions, one decision at a time")
 
 
 def load_policies(scenario: Scenario, models: Path, names: Sequence[str],
@@ -98,38 +188,72 @@ def available_controllers(models: Sequence[Path], controllers: Sequence[str],
 def needed_policies(controllers: Sequence[str]) -> list[str]:
     names: list[str] = []
     for c in controllers:
-        for n in HCONTROL_POLICIES.get(c, (c,)):
+        for n in HCONTROL_POLICIES.get(c, BASELINE_POLICIES.get(
+                c, () if c in POLICY_FREE else (c,))):
             if n not in names:
                 names.append(n)
     return names
 
 
 def evaluate_run(spec: EvalSpec, seed: int) -> dict[str, list[EpisodeResult]]:
-    """Every controller of ``spec`` on the configurations of one seed."""
-    sim = Simulator(spec.scenario)
-    policies = load_policies(spec.scenario, spec.models, needed_policies(spec.controllers),
-                             spec.allow_other_scenario)
-    initial = sample_initial_configurations(sim, spec.configs, seed)
-    out: dict[str, list[EpisodeResult]] = {}
-    for c in spec.controllers:
-        if c in HCONTROL_POLICIES:
-            pols = [policies[n] for n in HCONTROL_POLICIES[c]]
-            estimator = SceneEstimator(sim, privileged=c == PRIVILEGED)
-            out[c] = run_hcontrol(sim, pols, initial, seed,
-                                  planner=ContingencyPlanner(sim, samples=spec.samples),
-                                  estimator=estimator)
-        else:
-            out[c] = run_policy(sim, policies[c], initial, seed)
+    """Every controller of ``spec`` on the configurations of one seed, in the world of
+    ``spec`` (sampled from the world scenario), planning with the model (``spec.scenario``)."""
+    model = Simulator(spec.scenario)
+    world = make_world(spec.world, spec.world_scenario_or_model)
+    try:
+        policies = load_policies(spec.scenario, spec.models,
+                                 needed_policies(spec.controllers), spec.allow_other_scenario)
+        initial = sample_initial_configurations(world.sim, spec.configs, seed)
+        out: dict[str, list[EpisodeResult]] = {}
+        for c in spec.controllers:
+            if c == SUMO_DRIVER:
+                out[c] = run_policy_in_world(world, None, initial, seed, model=model)
+            elif c in HCONTROL_POLICIES:
+                pols = [policies[n] for n in HCONTROL_POLICIES[c]]
+                estimator = SceneEstimator(model, privileged=c == PRIVILEGED)
+                out[c] = run_hcontrol(world, pols, initial, seed,
+                                      planner=ContingencyPlanner(model, samples=spec.samples),
+                                      estimator=estimator, model=model)
+            elif c == TIME_MARGIN:
+                out[c] = run_baseline(world, TimeMarginRule(model, spec.time_margin), initial,
+                                      seed, model=model)
+            elif c == POMCP:
+                from .baselines.pomcp import PomcpController  # the baselines extra
+
+                pomcp = PomcpController(model, policies["pi_star"], spec.pomcp,
+                                        ContingencyPlanner(model, samples=spec.samples),
+                                        SceneEstimator(model))
+                out[c] = run_baseline(world, pomcp, initial, seed, model=model,
+                                      on_episode=pomcp.reset_stream)
+            elif isinstance(world, PackagedWorld):
+                out[c] = run_policy(world.sim, policies[c], initial, seed, model=model)
+            else:
+                out[c] = run_policy_in_world(world, policies[c], initial, seed, model=model)
+    finally:
+        world.close()
     return out
+
+
+def check_spec(spec: EvalSpec) -> None:
+    """Fail fast, before any worker starts: unknown controllers or world, a world scenario the
+    policies cannot drive in, a controller the world cannot run."""
+    unknown = [c for c in spec.controllers if c not in KNOWN_CONTROLLERS]
+    if unknown:
+        raise ValueError(f"unknown controller(s) {unknown}; known: {list(KNOWN_CONTROLLERS)}")
+    if spec.world not in WORLDS:
+        raise WorldError(f"unknown world '{spec.world}'; known: {', '.join(WORLDS)}")
+    if SUMO_DRIVER in spec.controllers and spec.world != "sumo":
+        raise WorldError(f"controller {SUMO_DRIVER} drives only in world 'sumo', not in "
+                         f"'{spec.world}'")
+    if spec.world_scenario is not None:
+        check_world_matches_model(spec.world_scenario, spec.scenario)
 
 
 def evaluate(spec: EvalSpec, jobs: int = 1) -> dict[str, Any]:
     """Table 1 as a JSON-ready dict: {"controllers": {name: {success_rate, avg_score, ...}}}."""
     if spec.configs < 1 or not spec.seeds:
         raise ValueError("need at least one seed and one configuration")
-    unknown = [c for c in spec.controllers if c not in KNOWN_CONTROLLERS]
-    if unknown:
-        raise ValueError(f"unknown controller(s) {unknown}; known: {list(KNOWN_CONTROLLERS)}")
+    check_spec(spec)
     load_policies(spec.scenario, spec.models, needed_policies(spec.controllers),    # fail fast
                   spec.allow_other_scenario)
     jobs = max(1, min(jobs, len(spec.seeds)))
@@ -156,6 +280,19 @@ def summarise(spec: EvalSpec, runs: Sequence[dict[str, list[EpisodeResult]]]) ->
             "avg_decisions": float(np.mean([r.decisions for r in results])),
             "success_rate_per_seed": [Summary.of(run[c]).success_rate for run in runs],
         }
+        entry["initial_states_sha256"] = initial_states_digest(results)
+        times_ms = [1e3 * t for r in results for t in r.decision_s]
+        if times_ms:        # measured per decision: H-control and the baselines
+            entry["decision_ms_p50"] = float(np.percentile(times_ms, 50))
+            entry["decision_ms_p99"] = float(np.percentile(times_ms, 99))
+            cpu_ms = [1e3 * t for r in results for t in r.decision_cpu_s]
+            entry["decision_cpu_ms_p50"] = float(np.percentile(cpu_ms, 50))
+            entry["decision_cpu_ms_p99"] = float(np.percentile(cpu_ms, 99))
+        if c == POMCP:
+            entry["pomcp_budget"] = spec.pomcp.label
+        if c == TIME_MARGIN:
+            entry["time_margin"] = {"margin_s": spec.time_margin.margin_s,
+                                    "comfort_decel_mps2": spec.time_margin.comfort_decel_mps2}
         if c in HCONTROL_POLICIES:
             entry["policy_switches_per_episode"] = float(np.mean([r.policy_switches
                                                                   for r in results]))
@@ -163,7 +300,22 @@ def summarise(spec: EvalSpec, runs: Sequence[dict[str, list[EpisodeResult]]]) ->
                 [x == 0 for r in results for x in r.chosen]))
         table[c] = entry
     return {"controllers": table, "seeds": list(spec.seeds), "configs": spec.configs,
-            "scenario_sha256": spec.scenario.digest(), "models": str(spec.models)}
+            **world_fields(spec), "models": str(spec.models)}
+
+
+def initial_states_digest(results: Sequence[EpisodeResult]) -> str:
+    """SHA-256 over the episodes' initial-state digests, in order: equal for two controllers
+    exactly when they drove the same initial configurations."""
+    h = hashlib.sha256()
+    for r in results:
+        h.update(r.initial_sha256.encode())
+    return h.hexdigest()
+
+
+def world_fields(spec: EvalSpec) -> dict[str, Any]:
+    """What a result says of its world and model: the model's digest is ``scenario_sha256``."""
+    return {"scenario_sha256": spec.scenario.digest(), "world": spec.world,
+            "world_scenario_sha256": spec.world_scenario_or_model.digest()}
 
 
 def markdown_table(result: dict[str, Any]) -> str:

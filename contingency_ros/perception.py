@@ -12,6 +12,9 @@ estimates what it needs of them (``estimation.py``). Offline H-control, the sing
 controllers and ``sim_node`` all perceive through this object, so that offline and ROS see the
 same numbers; the policies' observation vector is computed from the perceived scene.
 
+The variances a scene carries are what the sensor *states* (``reported_*_noise_std``, the true
+noise unless set): a world whose sensor is noisier than it says sets them lower.
+
 Noise draws do not depend on the sensing range (every target's noise is drawn, reported or
 not), so a range changes what is reported, never the other targets' readings.
 """
@@ -27,6 +30,7 @@ from numpy.typing import NDArray
 if TYPE_CHECKING:
     # Not at run time: the scene types (``PerceivedScene``, decoded by every ROS node) need
     # neither the simulator nor its numba kernels; ``Perception`` gets them with its Simulator.
+    from .observation import ObservationCodec
     from .simulator import SimState, Simulator
 
 FloatArray = NDArray[np.float64]
@@ -96,15 +100,24 @@ class Perception:
     """The sensor model of the scenario: ``sense`` for one environment, ``sense_batch`` for the
     batched single-policy episodes. Both draw noise in the same order from the generator."""
 
-    def __init__(self, sim: Simulator) -> None:
+    def __init__(self, sim: Simulator, codec: ObservationCodec | None = None) -> None:
+        """The sensors of ``sim``'s scenario (the world's). ``codec`` encodes the policies'
+        observations (``sense_batch``): the model's, which the policies were trained on
+        (default: ``sim``'s own, where world and model are one)."""
         cfg = sim.scenario.perception
         self.position_noise_std_m = cfg.position_noise_std_m
         self.speed_noise_std_mps = cfg.speed_noise_std_mps
+        self.reported_position_noise_std_m = (cfg.position_noise_std_m
+                                              if cfg.reported_position_noise_std_m is None
+                                              else cfg.reported_position_noise_std_m)
+        self.reported_speed_noise_std_mps = (cfg.speed_noise_std_mps
+                                             if cfg.reported_speed_noise_std_mps is None
+                                             else cfg.reported_speed_noise_std_mps)
         self.sensing_range_m = cfg.sensing_range_m
         self.path = sim.path
         from .observation import ObservationCodec
 
-        self.codec = ObservationCodec.from_simulator(sim)
+        self.codec = ObservationCodec.from_simulator(sim) if codec is None else codec
 
     @property
     def noisy(self) -> bool:
@@ -143,8 +156,8 @@ class Perception:
             ego_s_m=float(state.ego_s_m[0]), ego_v_mps=float(state.ego_v_mps[0]),
             applied_accel_mps2=float(applied_accel_mps2), target_id=order.astype(np.int64),
             target_d_m=d[0, order], target_v_mps=v[0, order],
-            target_d_var_m2=np.full(n, self.position_noise_std_m ** 2),
-            target_v_var_m2ps2=np.full(n, self.speed_noise_std_mps ** 2))
+            target_d_var_m2=np.full(n, self.reported_position_noise_std_m ** 2),
+            target_v_var_m2ps2=np.full(n, self.reported_speed_noise_std_mps ** 2))
 
     def sense_batch(self, state: SimState, rngs: list[np.random.Generator] | None,
                     ) -> NDArray[np.float32]:

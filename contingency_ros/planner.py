@@ -30,6 +30,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .belief import Belief, sample_configurations
+from .model_error import ModelErrorReport
 from .rollouts import Policy, RolloutResult, rollout
 from .simulator import SimState, Simulator
 
@@ -48,6 +49,9 @@ class PlannerDecision:
     enumerated: bool                         # the support was enumerated exactly
     rollout_decisions: int                   # decisions simulated (longest rollout)
     compute_time_s: float
+    model_error: bool                        # some target's readings leave the model (those
+    #                                          whose motion did: planned conservatively)
+    model_error_score: float                 # the largest target score (> 0: flagged)
 
 
 class ContingencyPlanner:
@@ -58,6 +62,11 @@ class ContingencyPlanner:
                  break_ties_by_progress: bool | None = None) -> None:
         cfg = sim.scenario.planner
         self.margin_sigmas = cfg.uncertainty_margin_sigmas
+        self.unexplained_min_p = (0.0 if cfg.unexplained_min_probability <= 0.0 else
+                                  max(cfg.unexplained_min_probability,
+                                      sim.scenario.belief.support_threshold))
+        self.unexplained_margin_m = cfg.unexplained_margin_m
+        self.unexplained_gap_keeping = cfg.unexplained_gap_keeping
         self.sim = sim
         self.share = share      # False: no shared work between rollouts (same estimates)
         self.break_ties_by_progress = cfg.break_ties_by_progress \
@@ -82,10 +91,12 @@ class ContingencyPlanner:
                 policies: Sequence[Policy],
                 margin_m: NDArray[np.float64] | None = None,
                 by_behaviour: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None,
+                gap_keeping: NDArray[np.bool_] | None = None,
                 ) -> RolloutResult:
         """The rollouts behind ``collision_rates``, with the engine's counters."""
         return rollout(self.sim, state, mu, weights, policies, self.horizon_decisions,
-                       share=self.share, margin_m=margin_m, by_behaviour=by_behaviour)
+                       share=self.share, margin_m=margin_m, by_behaviour=by_behaviour,
+                       gap_keeping=gap_keeping)
 
     def margin(self, position_std_m: NDArray[np.float64],
                ) -> NDArray[np.float64] | None:
@@ -97,35 +108,90 @@ class ContingencyPlanner:
             return None
         return self.margin_sigmas * position_std_m
 
+    def conservative(self, belief: Belief, margin: NDArray[np.float64] | None,
+                     unexplained: NDArray[np.bool_],
+                     ) -> tuple[Belief, NDArray[np.float64] | None]:
+        """The belief and margin [N] the rollouts use when the targets ``unexplained`` [N]
+        leave the model: each of them keeps both behaviours (p(b) clipped into
+        [p_min, 1 - p_min], p_min = ``planner.unexplained_min_probability`` raised to the
+        support threshold; 0: the belief as it is), and its collision interval widens by
+        ``planner.unexplained_margin_m``."""
+        if not unexplained.any():
+            return belief, margin
+        lo = self.unexplained_min_p
+        if lo > 0.0:
+            p = belief.probabilities.copy()
+            p[unexplained, 1] = np.clip(p[unexplained, 1], lo, 1.0 - lo)
+            p[unexplained, 0] = 1.0 - p[unexplained, 1]
+            belief = Belief(p, belief.support_threshold)
+        if self.unexplained_margin_m > 0.0:
+            margin = np.zeros(unexplained.size) if margin is None else margin.copy()
+            margin[unexplained] += self.unexplained_margin_m
+        return belief, margin
+
     def decide(self, state: SimState, belief: Belief, policies: Sequence[Policy],
                rng: np.random.Generator, position_std_m: NDArray[np.float64] | None = None,
                by_behaviour: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None,
+               model_error: ModelErrorReport | None = None,
                ) -> PlannerDecision:
         """Algorithm 2, one decision: which of ``policies`` acts now from ``state`` (B=1).
         ``position_std_m`` [N]: how uncertain the targets' positions are (default exact); the
         rollouts' collision intervals widen by ``margin``.
-        ``by_behaviour``: the targets' (d, v) given each behaviour (``rollouts.rollout``)."""
+        ``by_behaviour``: the targets' (d, v) given each behaviour (``rollouts.rollout``).
+        ``model_error``: the estimator's model-error tests on the targets (default: none
+        flagged); targets whose motion the model did not predict are planned for by
+        ``conservative``, and the decision reports the verdict."""
         if not policies:
             raise ValueError("the planner needs at least one policy")
         if state.batch_size != 1:
             raise ValueError(f"decide() takes one environment, got {state.batch_size}")
         t0 = time.perf_counter()
         relevant = state.target_d_m[0] >= self.sim.table.clear_d_m
-        mu, weights, enumerated = sample_configurations(belief, self.samples, rng, relevant)
         margin = None if position_std_m is None else self.margin(position_std_m)
-        result = self.rollout(state, mu, weights, policies, margin, by_behaviour)
-        rates, clear = result.collision_rates(), result.expected_clear_decisions()
+        report = ModelErrorReport.none(state.target_count) if model_error is None \
+            else model_error
+        # Only targets that can still reach the ego are planned for conservatively.
+        unpredicted = report.unpredicted & relevant
+        belief, margin = self.conservative(belief, margin, unpredicted)
+        # The model in doubt: the rollouts also run with every target that can still reach
+        # the ego keeping its gap, and each policy is judged by the worse of the two.
+        keeping = relevant if self.unexplained_gap_keeping and unpredicted.any() else None
+        mu, weights, enumerated = sample_configurations(belief, self.samples, rng, relevant)
+        rates, clear, decisions = self._estimates(state, mu, weights, policies, margin,
+                                                  by_behaviour, keeping)
         tied = rates <= rates.min() + _TIE
         if margin is not None and tied.sum() > 1 and rates.min() > 0.0:
             # Equally unsafe with the margin: the nominal rollouts (no margin) decide among
             # them, so that an allowance for uncertainty never hands control to the quicker
             # of two policies that only the allowance made equal.
-            nominal = self.rollout(state, mu, weights, policies, None, by_behaviour)
-            rates = np.where(tied, nominal.collision_rates(), rates)
-            clear = np.where(tied, nominal.expected_clear_decisions(), clear)
+            n_rates, n_clear, _ = self._estimates(state, mu, weights, policies, None,
+                                                  by_behaviour, keeping)
+            rates = np.where(tied, n_rates, rates)
+            clear = np.where(tied, n_clear, clear)
         chosen = choose_policy(rates, clear, self.break_ties_by_progress)
         return PlannerDecision(chosen, rates, clear, belief, int(mu.shape[0]), enumerated,
-                               result.decisions, time.perf_counter() - t0)
+                               decisions, time.perf_counter() - t0, report.detected,
+                               report.max_score if model_error is not None else 0.0)
+
+    def _estimates(self, state: SimState, mu: NDArray[np.int8], weights: NDArray[np.float64],
+                   policies: Sequence[Policy], margin: NDArray[np.float64] | None,
+                   by_behaviour: tuple[NDArray[np.float64], NDArray[np.float64]] | None,
+                   keeping: NDArray[np.bool_] | None,
+                   ) -> tuple[NDArray[np.float64], NDArray[np.float64], int]:
+        """Each policy's collision rate and expected decisions to clear the zone, and the
+        longest rollout: under IDM, and with ``keeping`` (not None) the worse of IDM and the
+        targets ``keeping`` their gap (per policy; its clearing time is the gap keepers' unless
+        IDM's rate is the larger)."""
+        idm = self.rollout(state, mu, weights, policies, margin, by_behaviour)
+        rates, clear = idm.collision_rates(), idm.expected_clear_decisions()
+        if keeping is None:
+            return rates, clear, idm.decisions
+        kept = self.rollout(state, mu, weights, policies, margin, by_behaviour, keeping)
+        kept_rates = kept.collision_rates()
+        idm_worse = rates > kept_rates
+        return (np.where(idm_worse, rates, kept_rates),
+                np.where(idm_worse, clear, kept.expected_clear_decisions()),
+                max(idm.decisions, kept.decisions))
 
 
 def choose_policy(collision_rate: NDArray[np.float64], clear_decisions: NDArray[np.float64],

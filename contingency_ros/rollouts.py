@@ -92,6 +92,7 @@ def rollout(sim: Simulator, state: SimState, mu: NDArray[np.int8],
             share: bool = True,
             margin_m: NDArray[np.float64] | None = None,
             by_behaviour: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None,
+            gap_keeping: NDArray[np.bool_] | None = None,
             ) -> RolloutResult:
     """Roll every policy out from ``state`` (B = 1) under every configuration ``mu`` [S, N]
     for at most ``horizon_decisions`` decisions. ``share=False`` rolls every configuration out
@@ -101,7 +102,9 @@ def rollout(sim: Simulator, state: SimState, mu: NDArray[np.int8],
     planner's allowance for what it does not know exactly of the targets' positions.
     ``by_behaviour`` = (d [N, 2], v [N, 2]): each target's position and speed given each
     behaviour, which a rollout then starts from under its configuration's behaviours (the rows
-    still share work exactly where their states agree)."""
+    still share work exactly where their states agree). ``gap_keeping`` [N] (default none):
+    targets that brake for their leader only inside IDM's desired gap (``dynamics.advance_env``).
+    """
     if state.batch_size != 1:
         raise ValueError(f"rollouts start from one environment, got {state.batch_size}")
     if mu.ndim != 2 or mu.shape[1] != state.target_count:
@@ -137,6 +140,12 @@ def rollout(sim: Simulator, state: SimState, mu: NDArray[np.int8],
         if margin.shape != (state.target_count,):
             raise ValueError(f"margin_m must be [{state.target_count}] metres, got "
                              f"{margin.shape}")
+    keeping = np.zeros(state.target_count)
+    if gap_keeping is not None:
+        if np.shape(gap_keeping) != (state.target_count,):
+            raise ValueError(f"gap_keeping must be [{state.target_count}] flags, got "
+                             f"{np.shape(gap_keeping)}")
+        keeping[np.asarray(gap_keeping, dtype=bool)] = 1.0
     n, steps, policy_rows = total, 0, 0
     while steps < horizon_decisions and n:
         n_unique = observe_distinct(
@@ -159,7 +168,7 @@ def rollout(sim: Simulator, state: SimState, mu: NDArray[np.int8],
             batch.target_desired_v_mps, batch.behaviour, batch.decision_index, rollout_id,
             unique_index, unique_action, sim.accelerations_mps2, collided, clear_decisions,
             steps + 1, sim.table.d_lo_m, sim.table.d_hi_m, sim.step_params,
-            sim.table.zone_exit_s_m, share, counts, margin)
+            sim.table.zone_exit_s_m, share, counts, margin, keeping)
         steps += 1
     return RolloutResult(configs, w, collided.reshape(n_pol, n_cfg),
                          clear_decisions.reshape(n_pol, n_cfg), steps, int(counts[0]),
@@ -220,6 +229,7 @@ def advance_rollouts(
     table_lo: np.ndarray, table_hi: np.ndarray, params: np.ndarray, zone_exit_s: float,
     share: bool, counts: np.ndarray,
     margin: np.ndarray,            # [N] m widening each target's collision interval, this step
+    gap_keeping: np.ndarray,       # [N] > 0: the target keeps its speed outside the desired gap
 ) -> int:
     """One decision of the first ``n`` rows; returns how many are still running, compacted to
     the front in order. ``collided[rollout_id]`` is set for rows that collide, and
@@ -261,7 +271,7 @@ def advance_rollouts(
                 pre[2 + n_tgt + i] = tgt_v[j, i]
             hit = advance_env(j, ego_s, ego_v, tgt_d, tgt_v, tgt_v_desired, behaviour,
                                 accelerations[action], table_lo, table_hi, params, acc,
-                                sensitive, margin)
+                                sensitive, margin, gap_keeping)
             for i in range(n_tgt):
                 last_behaviour[i] = behaviour[j, i]
             post[0] = ego_s[j]

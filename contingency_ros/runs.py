@@ -25,10 +25,12 @@ from .evaluation import (
     LABELS,
     PAPER_TABLE1,
     EvalSpec,
+    check_spec,
     evaluate_run,
     load_policies,
     needed_policies,
     summarise,
+    world_fields,
 )
 from .simulator import Simulator
 from .training.selection import FINAL_WEIGHTS
@@ -95,6 +97,7 @@ def _evaluate_one(spec: EvalSpec, seed: int) -> dict[str, Any]:
 def evaluate_runs(spec: EvalSpec, runs: Sequence[tuple[int, Path]], jobs: int = 1,
                   ) -> dict[str, Any]:
     """Every run of ``runs`` on the episodes of ``spec`` (its ``models`` is ignored)."""
+    check_spec(spec)
     specs = [dataclasses.replace(spec, models=d) for _, d in runs]
     for s in specs:                                                  # fail fast
         load_policies(s.scenario, s.models, needed_policies([*s.controllers, "pi_star"]),
@@ -116,7 +119,7 @@ def evaluate_runs(spec: EvalSpec, runs: Sequence[tuple[int, Path]], jobs: int = 
         per_run[f"seed{train_seed}"] = result
     return {"aggregate": aggregate(per_run, spec.controllers), "runs": per_run,
             "training_seeds": [s for s, _ in runs], "seeds": list(spec.seeds),
-            "configs": spec.configs, "scenario_sha256": spec.scenario.digest()}
+            "configs": spec.configs, **world_fields(spec)}
 
 
 def aggregate(per_run: dict[str, Any], controllers: Sequence[str]) -> dict[str, Any]:

@@ -84,6 +84,13 @@ class Targets:
 
 
 @dataclass(frozen=True)
+class Traffic:
+    """The mix of behaviours in evaluation episodes (training draws every target aggressive)."""
+
+    p_aggressive: float = field(metadata={"ge": 0.0, "le": 1.0})
+
+
+@dataclass(frozen=True)
 class Timing:
     physics_dt_s: float = field(metadata=_GT0)
     decision_dt_s: float = field(metadata=_GT0)
@@ -123,6 +130,10 @@ class PerceptionConfig:
     position_noise_std_m: float = field(metadata=_GE0)
     speed_noise_std_mps: float = field(metadata=_GE0)
     sensing_range_m: float | None = field(metadata=_GT0)
+    # What the reports state as their noise (the variances a PerceivedScene carries); None:
+    # the true noise above. A sensor noisier than it says sets these below the true values.
+    reported_position_noise_std_m: float | None = field(metadata=_GE0)
+    reported_speed_noise_std_mps: float | None = field(metadata=_GE0)
 
 
 BELIEF_UPDATES = ("likelihood", "consistency")
@@ -137,6 +148,11 @@ class BeliefConfig:
     max_likelihood_ratio: float = field(metadata={"gt": 1.0})
     support_threshold: float = field(metadata={"gt": 0.0, "lt": 0.5})
     desired_speed_hypotheses: int = field(metadata={"ge": 1})
+    desired_speed_prior_margin_mps: float = field(metadata=_GE0)
+    desired_speed_outside_prior: float = field(metadata={"ge": 0.0, "lt": 1.0})
+    model_error_inflation: float = field(metadata={"gt": 1.0})
+    model_error_threshold: float = field(metadata=_GT0)
+    noise_prior_readings: float = field(metadata=_GT0)
 
 
 @dataclass(frozen=True)
@@ -145,6 +161,9 @@ class PlannerConfig:
     horizon_decisions: int = field(metadata={"ge": 1})
     break_ties_by_progress: bool = field()
     uncertainty_margin_sigmas: float = field(metadata=_GE0)
+    unexplained_min_probability: float = field(metadata={"ge": 0.0, "lt": 0.5})
+    unexplained_margin_m: float = field(metadata=_GE0)
+    unexplained_gap_keeping: bool = field()
 
 
 @dataclass(frozen=True)
@@ -154,6 +173,7 @@ class Scenario:
     vehicles: Vehicles = field()
     ego: Ego = field()
     targets: Targets = field()
+    traffic: Traffic = field()
     timing: Timing = field()
     reward: Reward = field()
     observation: Observation = field()
@@ -196,7 +216,7 @@ class Scenario:
         return scenario_from_dict(data)
 
 
-_NOT_TRAINED_ON = ("perception", "belief", "planner")
+_NOT_TRAINED_ON = ("traffic", "perception", "belief", "planner")
 
 
 def _check_cross_fields(s: Scenario) -> None:
@@ -303,6 +323,8 @@ def _check_bounds(f: dataclasses.Field[Any], value: Any, name: str) -> None:
                             f"{', '.join(meta['choices'])}")
     if "lt" in meta and not value < meta["lt"]:
         raise ScenarioError(f"scenario field '{name}' = {value!r}: must be < {meta['lt']}")
+    if "le" in meta and not value <= meta["le"]:
+        raise ScenarioError(f"scenario field '{name}' = {value!r}: must be <= {meta['le']}")
     if "gt" in meta and not value > meta["gt"]:
         raise ScenarioError(f"scenario field '{name}' = {value!r}: must be > {meta['gt']}")
     if "ge" in meta and not value >= meta["ge"]:

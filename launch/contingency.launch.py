@@ -1,17 +1,21 @@
 """Launch the contingency stack:
 
     ros2 launch contingency_ros contingency.launch.py [params_file:=...] [mode:=realtime]
-        [seed:=3] [planner_seed:=7] [episodes:=20] [record:=true] [bag_dir:=bags]
-        [view:=true] [view_port:=8765]
+        [seed:=3] [planner_seed:=7] [world:=sumo] [episodes:=20] [record:=true] [bag_dir:=bags]
+        [view:=true] [view_port:=8765] [activate:=false]
 
 Starts the nodes ``contingency-stack`` starts, from the same params file (default
 ``share/contingency_ros/config/stack.yaml``): sim_node, one policy_node per section that holds a
-``checkpoint`` (pi_star and pi1), planner_node, with record:=true recorder_node, with view:=true
-viewer_node (the stack live in Foxglove on ws://localhost:8765, docs/view.md), and
-stack_summary, which waits until the graph is up (every policy mirrored by the planner, the
-recorder subscribed), starts the episodes through /sim/start and prints one line per episode and
-the summary, as ``contingency-stack`` does. With episodes:=N the sim exits after the N-th
-episode and launch then stops every node; episodes:=0 runs until Ctrl-C.
+``checkpoint`` (pi_star, pi1_rbinit and pi2_rbinit; config/paper_pair.yaml: pi_star and
+pi1_rbinit), planner_node, with record:=true recorder_node, with view:=true viewer_node (the stack
+live in Foxglove on ws://localhost:8765, docs/view.md), and stack_summary, which waits until the
+graph is up (every policy mirrored by the planner, the recorder subscribed), starts the episodes
+through /sim/start and prints one line per episode and the summary, as ``contingency-stack`` does.
+sim_node, the policy nodes and planner_node are managed (lifecycle) nodes started with
+``activate_on_start:=false``: stack_summary configures and activates them first (the sim, the
+policies, the planner); activate:=false leaves them unconfigured, for ``ros2 lifecycle set``
+(stack_summary prints the commands and starts the episodes once they are up). With episodes:=N the
+sim exits after the N-th episode and launch then stops every node; episodes:=0 runs until Ctrl-C.
 
 Every launch argument wins over the params file. launch_ros puts a Node's ``parameters`` after
 its ``ros_arguments`` on the command line, and a ``parameters=[{...}]`` dict becomes a ``/**``
@@ -42,7 +46,7 @@ from launch.events import Shutdown
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
-from contingency_ros.cli.stack import StackError, read_config, stack_nodes
+from contingency_ros.cli.stack import MANAGED, StackError, managed_nodes, read_config, stack_nodes
 from contingency_ros.ros.processes import ros_value
 
 PACKAGE = "contingency_ros"
@@ -118,6 +122,7 @@ class _StopWhenDone:
 def _stack(context: LaunchContext) -> list[Action]:
     params_file = os.path.abspath(_arg(context, "params_file"))
     mode = _arg(context, "mode")
+    world = _arg(context, "world")
     seed = _int_arg(context, "seed")
     planner_seed = _int_arg(context, "planner_seed", default=seed)
     episodes = _int_arg(context, "episodes")
@@ -125,6 +130,7 @@ def _stack(context: LaunchContext) -> list[Action]:
     bag_dir = os.path.abspath(_arg(context, "bag_dir") or "bags")
     view = _bool_arg(context, "view")
     view_port = _arg(context, "view_port")
+    activate = _bool_arg(context, "activate")
     try:
         specs = stack_nodes(read_config(Path(params_file)), record, view=view)
     except StackError as exc:
@@ -136,6 +142,7 @@ def _stack(context: LaunchContext) -> list[Action]:
         # stack_summary and, when recording, the recorder listen (the sim itself also holds
         # the start until the recorder has subscribed).
         "sim_node": {"mode": mode, "seed": seed, "episodes": episodes,
+                     **({"world": world} if world else {}),
                      "exit_when_done": episodes > 0, "autostart": False,
                      "min_usable_policies": n_policies,
                      **({"wait_for_recorder": "recorder_node"} if record else {})},
@@ -147,10 +154,11 @@ def _stack(context: LaunchContext) -> list[Action]:
     policies: list[str] = []
     sim: Node | None = None
     for spec in specs:
+        values = {**overrides.get(spec.executable, {}),
+                  **({"activate_on_start": False} if spec.executable in MANAGED else {})}
         node = Node(package=PACKAGE, executable=spec.executable, name=spec.name,
                     output="screen",
-                    ros_arguments=_ros_arguments(spec.name, params_file,
-                                                 overrides.get(spec.executable, {})))
+                    ros_arguments=_ros_arguments(spec.name, params_file, values))
         actions.append(node)
         if spec.executable == "sim_node":
             sim = node
@@ -160,7 +168,9 @@ def _stack(context: LaunchContext) -> list[Action]:
     summary = Node(package=PACKAGE, executable="stack_summary", name="stack_summary",
                    output="screen", output_format="{line}",
                    arguments=["--episodes", str(episodes), "--policies", ",".join(policies),
-                              "--start", *(["--record"] if record else [])])
+                              "--start", *(["--record"] if record else []),
+                              "--managed", ",".join(managed_nodes(specs)),
+                              *([] if activate else ["--no-activate"])])
     actions += [summary, *_StopWhenDone(sim, summary).handlers()]
     return actions
 
@@ -174,6 +184,9 @@ def generate_launch_description() -> LaunchDescription:
         DeclareLaunchArgument("mode", default_value="lockstep",
                               description="sim mode: lockstep | realtime"),
         DeclareLaunchArgument("seed", default_value="0", description="run seed S"),
+        DeclareLaunchArgument("world", default_value="",
+                              description="the world sim_node drives in: packaged or sumo "
+                                          "(default: the params file's)"),
         DeclareLaunchArgument("planner_seed", default_value="",
                               description="seed of the planner's sampling (default: seed)"),
         DeclareLaunchArgument("episodes", default_value="0",
@@ -190,5 +203,9 @@ def generate_launch_description() -> LaunchDescription:
         DeclareLaunchArgument("view_port", default_value="",
                               description="viewer_node's WebSocket port (default: its port "
                                           "parameter, 8765)"),
+        DeclareLaunchArgument("activate", default_value="true",
+                              description="configure and activate the managed nodes (sim, "
+                                          "policies, planner); false: leave them unconfigured "
+                                          "for ros2 lifecycle set"),
         OpaqueFunction(function=_stack),
     ])

@@ -10,7 +10,8 @@ a Markdown table, and rewrites in ``docs/scenario.md``
   ``| `targets.count` | 8 | ...``, so that the documented values follow the YAML.
 
 It warns about YAML values that no table row documents, and rows naming no YAML value.
-``--check`` changes nothing and exits 1 if the doc is stale. Usage::
+``--check`` changes nothing and draws nothing: it prints the block and exits 1 if the doc is
+stale. Usage::
 
     .venv/bin/python scripts/draw_scenario.py [--scenario FILE] [--seed N] [--check]
 """
@@ -51,6 +52,8 @@ def flatten(data: dict[str, Any], prefix: str = "") -> dict[str, Any]:
 
 
 def fmt_value(v: Any) -> str:
+    if v is None:
+        return "null"                       # as YAML writes it
     if isinstance(v, (list, tuple)):
         return "[" + ", ".join(fmt_value(x) for x in v) + "]"
     if isinstance(v, bool):
@@ -254,7 +257,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=PICTURE)
     ap.add_argument("--doc", type=Path, default=DOC)
     ap.add_argument("--check", action="store_true",
-                    help="change nothing; exit 1 if the doc's numbers are stale")
+                    help="change nothing and draw nothing: print the derived block, exit 1 "
+                         "if the doc's numbers are stale (test/test_scenario_doc.py checks "
+                         "the same)")
     args = ap.parse_args(argv)
 
     scenario = load_scenario(args.scenario)

@@ -40,7 +40,7 @@ def layout() -> fl.Layout:
     rates = fl.PlotPanel(title="Estimated collision rate", config=fl.PlotConfig(
         min_y_value=0.0, max_y_value=1.0, show_legend=True, x_axis_val="timestamp",
         paths=[fl.PlotSeries(value=f"{BELIEF}.collision_rate.{name}", label=name,
-                             timestamp_method="receiveTime") for name in ("pi_star", "pi1")]
+                             timestamp_method="receiveTime") for name in ("pi_star", "pi1_rbinit")]
         + [fl.PlotSeries(value=f"{BELIEF}.chosen_collision_rate", label="chosen",
                          timestamp_method="receiveTime")]))
     decision = fl.RawMessagesPanel(title="Decision", config=fl.RawMessagesConfig(

@@ -22,12 +22,17 @@ from typing import Any
 
 from contingency_ros.evaluation import (
     CONTROLLERS,
+    HCONTROL_RBINIT_PI2,
     LABELS,
     PAPER_TABLE1,
+    PI2_RBINIT,
     PRIVILEGED,
-    SECOND,
-    TWO,
+    SUMO_DRIVER,
+    TIME_MARGIN,
+    canonical_result,
 )
+from contingency_ros.scenario import load_scenario
+from contingency_ros.world_conditions import SUMO_CONDITION, WORLD_CONDITIONS
 
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "docs" / "results"
@@ -36,11 +41,16 @@ DOCS = (ROOT / "docs" / "results.md", ROOT / "docs" / "deviations.md")
 SHORT = {"pi_star": "π*", "pi1": "π1", "pi1_rbinit": "π1 + init.", "hcontrol": "H-control",
          "hcontrol_rbinit": "H-control + init. (pair)",
          PRIVILEGED: "H-control + init. (pair), privileged",
-         SECOND: "π2 + init.", TWO: "H-control + init., π1 and π2"}
-SINGLE = ("pi_star", "pi1", "pi1_rbinit", SECOND)
+         PI2_RBINIT: "π2 + init.", HCONTROL_RBINIT_PI2: "H-control + init., π1 and π2",
+         SUMO_DRIVER: "SUMO's own driver", TIME_MARGIN: "time-margin rule"}
+SINGLE = ("pi_star", "pi1", "pi1_rbinit", PI2_RBINIT)
 H = "hcontrol_rbinit"       # the paper's pair (pi*, pi1 + init.): what the variants change
-PROJECT = TWO               # the project's H-control + init.: both contingency policies
-DEPLOYABLE = (*CONTROLLERS, SECOND, TWO)      # every controller but the privileged ablation
+PROJECT = HCONTROL_RBINIT_PI2   # the project's H-control + init.: both contingency policies
+DEPLOYABLE = (*CONTROLLERS, PI2_RBINIT, HCONTROL_RBINIT_PI2)  # all but the privileged ablation
+# The world tables also hold the time-margin baseline where scripts/evaluate_worlds.py
+# --controllers time_margin wrote it (on the same episodes: their digests are checked).
+WORLD_BASELINES = "worlds_time_margin"
+WORLD_DEPLOYABLE = (*DEPLOYABLE, TIME_MARGIN)
 
 # Generalisation conditions: (JSON file, what changes).
 CONDITIONS = (
@@ -89,7 +99,8 @@ DEVIATIONS = (
      "R_pen arrives only at an episode's end; a short horizon lets π1 escape it by not "
      "finishing", "single_gamma"),
     ("Collision-interval margin", "none",
-     "widened by 1σ of the estimated position (`planner.uncertainty_margin_sigmas`)",
+     f"widened by {load_scenario().planner.uncertainty_margin_sigmas:g}σ of the estimated "
+     "position (`planner.uncertainty_margin_sigmas`)",
      "position noise; no effect with exact perception", None),
     ("Training schedule", "learners alternate whole episodes",
      "learners alternate batched decisions of 16 environments each",
@@ -105,7 +116,8 @@ ROWS_OF_TABLE1 = {"privileged": (PRIVILEGED, H, "privileged"),
 def load(name: str) -> dict[str, Any]:
     path = RESULTS / f"{name}.json"
     try:
-        return dict(json.loads(path.read_text()))
+        # files written before a controller's rename keep its former name (hcontrol_rbinit2)
+        return dict(canonical_result(json.loads(path.read_text())))
     except (OSError, ValueError) as exc:
         raise SystemExit(f"render_results: cannot read {path}: {exc}") from None
 
@@ -126,6 +138,10 @@ def pm(stat: dict[str, Any]) -> str:
 
 def mean_of(result: dict[str, Any], c: str, key: str = "success_rate") -> float | None:
     return result["aggregate"][c][key]["mean"]
+
+
+def _mean(values: list[Any]) -> float:
+    return sum(values) / len(values)
 
 
 def per_run(result: dict[str, Any], c: str, key: str = "success_rate") -> list[Any]:
@@ -235,17 +251,7 @@ def generalisation(_: str) -> str:
             "|---|" + "---|" * len(order) + "---|---|"]
     for name, what in CONDITIONS:
         result = load(name)
-        agg = result["aggregate"]
-        deployable = {c: agg[c]["success_rate"]["mean"] for c in DEPLOYABLE if c in agg}
-        best = max(deployable.values())
-        cells = []
-        for c in order:
-            if c not in agg:
-                cells.append("–")
-                continue
-            text = pm(agg[c]["success_rate"])
-            cells.append(f"**{text}**" if deployable.get(c) == best else text)
-        safest = ", ".join(SHORT[c] for c, v in deployable.items() if v == best)
+        cells, safest, _ = _world_row(result, order, DEPLOYABLE)
         runs_ok = sum(1 for run in result["runs"]
                       if result["runs"][run]["controllers"][PROJECT]["success_rate"]
                       >= safest_single(result, run)[1])
@@ -340,6 +346,146 @@ def selection(_: str) -> str:
     return "\n".join(rows)
 
 
+def _world_row(result: dict[str, Any], order: tuple[str, ...],
+               counted: tuple[str, ...] | None = None) -> tuple[list[str], str, float]:
+    """A condition's success cells over ``order`` (the safest of ``counted``, default all of
+    ``order``, in bold), the safest's names and the best mean among ``counted``."""
+    agg = result["aggregate"]
+    deployable = {c: agg[c]["success_rate"]["mean"] for c in (counted or order) if c in agg}
+    best = max(deployable.values())
+    cells = []
+    for c in order:
+        if c not in agg:
+            cells.append("–")
+            continue
+        text = pm(agg[c]["success_rate"])
+        cells.append(f"**{text}**" if deployable.get(c) == best else text)
+    safest = ", ".join(SHORT[c] for c, v in deployable.items() if v == best)
+    return cells, safest, best
+
+
+def load_world(name: str) -> dict[str, Any]:
+    """A world condition's results, with the baseline's from ``WORLD_BASELINES`` merged in
+    where that file exists (it must have driven the same initial states in every run)."""
+    result = load(f"worlds/{name}")
+    if not exists(f"{WORLD_BASELINES}/{name}"):
+        return result
+    extra = load(f"{WORLD_BASELINES}/{name}")
+    for run, r in extra["runs"].items():
+        ours = result["runs"][run]["controllers"]
+        want = ours[PROJECT].get("initial_states_sha256")
+        for c, entry in r["controllers"].items():
+            if want is not None and entry.get("initial_states_sha256") != want:
+                raise SystemExit(f"render_results: {WORLD_BASELINES}/{name}.json, {run}, {c}: "
+                                 "not the episodes of the world's table; evaluate it again")
+            ours[c] = entry
+    result["aggregate"].update({c: v for c, v in extra["aggregate"].items()
+                                if c in WORLD_DEPLOYABLE})
+    return result
+
+
+def worlds(_: str) -> str:
+    """The world-only conditions: success of every deployable controller, the safest, and the
+    targets (the project's H-control the safest, at >= 0.98 mean)."""
+    rows = [f"| world (the model stays the packaged scenario) | "
+            f"{' | '.join(SHORT[c] for c in WORLD_DEPLOYABLE)} | the safest | target: "
+            f"{SHORT[PROJECT]} the safest and ≥ 0.98 |",
+            "|---|" + "---|" * len(WORLD_DEPLOYABLE) + "---|---|"]
+    for c in WORLD_CONDITIONS:
+        result = load_world(c.name)
+        cells, safest, best = _world_row(result, WORLD_DEPLOYABLE)
+        mine = result["aggregate"][PROJECT]["success_rate"]["mean"]
+        met = mine == best and mine >= 0.98
+        rows.append(f"| {c.label} | " + " | ".join(cells) + f" | {safest} | "
+                    f"{'yes' if met else '**no**'} |")
+    rows += ["", footer("worlds/<condition>", load(f"worlds/{WORLD_CONDITIONS[0].name}"))]
+    return "\n".join(rows)
+
+
+def worlds_per_run(_: str) -> str:
+    """Per run: the project's H-control against the run's safest single policy."""
+    first = load(f"worlds/{WORLD_CONDITIONS[0].name}")
+    runs = list(first["runs"])
+    rows = [f"| world | {' | '.join(runs)} |", "|---" * (len(runs) + 1) + "|"]
+    for c in WORLD_CONDITIONS:
+        result = load(f"worlds/{c.name}")
+        cells = []
+        for run in runs:
+            v = result["runs"][run]["controllers"][PROJECT]["success_rate"]
+            k, best = safest_single(result, run)
+            cells.append(f"{f3(v)} ({SHORT[k]} {f3(best)})")
+        rows.append(f"| {c.name} | " + " | ".join(cells) + " |")
+    rows += ["", f"{SHORT[PROJECT]}'s success rate per run, and in brackets the run's safest "
+             "single policy."]
+    return "\n".join(rows)
+
+
+def sumo(_: str) -> str:
+    """The SUMO world: every deployable controller and SUMO's own driver, with the targets."""
+    name = f"worlds/{SUMO_CONDITION.name}"
+    result = load_world(SUMO_CONDITION.name)
+    order = (*WORLD_DEPLOYABLE, SUMO_DRIVER)
+    agg = result["aggregate"]
+    rows = ["| Controller | Success rate | Average score | collisions | timeouts | per run |",
+            "|---|---|---|---|---|---|"]
+    _, safest, best = _world_row(result, order)
+    for c in order:
+        if c not in agg:
+            continue
+        text = pm(agg[c]["success_rate"])
+        if agg[c]["success_rate"]["mean"] == best:
+            text = f"**{text}**"
+        rows.append(f"| {SHORT[c]} | {text} | {pm(agg[c]['avg_score'])} | "
+                    f"{f3(_mean(per_run(result, c, 'collision_rate')))} | "
+                    f"{f3(_mean(per_run(result, c, 'timeout_rate')))} | "
+                    + ", ".join(f3(x) for x in per_run(result, c)) + " |")
+    mine = agg[PROJECT]["success_rate"]
+    worst = min(per_run(result, PROJECT))
+    score, theirs = mean_of(result, PROJECT, "avg_score"), mean_of(result, SUMO_DRIVER,
+                                                                    "avg_score")
+    beaten = []          # runs where another controller is safer: "run (controller rate)"
+    for run, r in result["runs"].items():
+        ctl = r["controllers"]
+        top = max((c for c in order if c in ctl), key=lambda c: ctl[c]["success_rate"])
+        if ctl[top]["success_rate"] > ctl[PROJECT]["success_rate"]:
+            beaten.append(f"{run} ({SHORT[top]} {f3(ctl[top]['success_rate'])})")
+    measured = f"safest on the mean: {safest}" + (
+        f"; not the safest in {', '.join(beaten)}" if beaten else "")
+    rows += ["", "| target | measured | met? |", "|---|---|---|",
+             f"| {SHORT[PROJECT]} the safest deployable controller in every run, "
+             f"{SHORT[SUMO_DRIVER]} included | {measured} | "
+             f"{'**no**' if beaten else 'yes'} |",
+             f"| mean ≥ 0.99 | {pm(mine)} | {'yes' if mine['mean'] >= 0.99 else '**no**'} |",
+             f"| ≥ 0.98 in every run | lowest {f3(worst)} | "
+             f"{'yes' if worst >= 0.98 else '**no**'} |",
+             f"| average score better than {SHORT[SUMO_DRIVER]}'s | {f3(score)} against "
+             f"{f3(theirs)} | "
+             f"{'yes' if score is not None and theirs is not None and score > theirs else '**no**'}"
+             " |",
+             "", footer(name, result) + f" Wall time of the evaluation: {result['elapsed_s']} s."]
+    return "\n".join(rows)
+
+
+def baselines(_: str) -> str:
+    """bench/baselines.py: success against compute of the baselines and H-control on the same
+    episodes (POMCP on fewer, as each row says)."""
+    result = load("baselines")
+    rows = ["| controller | episodes | success | collisions | timeouts | average score | "
+            "CPU ms per decision p50 | p99 |", "|---|---|---|---|---|---|---|---|"]
+    for r in result["rows"]:
+        rows.append(f"| {r['label']} | {r['episodes']} | {f3(r['success_rate'])} | "
+                    f"{f3(r['collision_rate'])} | {f3(r['timeout_rate'])} | "
+                    f"{f3(r['avg_score'])} | {r['decision_cpu_ms_p50']:.2f} | "
+                    f"{r['decision_cpu_ms_p99']:.2f} |")
+    seeds = ", ".join(map(str, result["seeds"]))
+    rows += ["", f"Evaluation seeds {seeds} × {result['configs_per_seed']} configurations "
+             f"(POMCP on the first episodes of them, the count in its row), models "
+             f"`{result['models']}`; `docs/results/baselines.json`, "
+             f"{result['elapsed_s']} s of wall time (load average "
+             f"{result['load_average_before_after'][0]} before the run)."]
+    return "\n".join(rows)
+
+
 BLOCKS: dict[str, tuple[Callable[[str], str], str]] = {
     "table1": (table1, "table1"),
     "table1_per_run": (table1_per_run, "table1"),
@@ -351,6 +497,10 @@ BLOCKS: dict[str, tuple[Callable[[str], str], str]] = {
     "paper_literal": (paper_literal, ""),
     "selection": (selection, ""),
     "deviations": (deviations, ""),
+    "worlds": (worlds, ""),
+    "worlds_per_run": (worlds_per_run, ""),
+    "sumo": (sumo, ""),
+    "baselines": (baselines, ""),
 }
 
 _BLOCK = re.compile(r"(<!-- BEGIN (\w+) -->\n)(.*?)(<!-- END \2 -->)", re.S)

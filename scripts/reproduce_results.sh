@@ -29,4 +29,8 @@ for s in 0.5 1.0; do ev "position_noise_$s" "${runs[@]}" --privileged --set "per
 ev more_targets "${runs[@]}" --privileged --set targets.count=12
 ev faster_targets "${runs[@]}" --privileged --set targets.desired_speed_min_mps=10 --set targets.desired_speed_max_mps=12
 ev slower_targets "${runs[@]}" --privileged --set targets.desired_speed_min_mps=6 --set targets.desired_speed_max_mps=8
+# The world-only conditions and the SUMO world (docs/results/worlds/; about 25 minutes more).
+.venv/bin/python scripts/evaluate_worlds.py
+# The time-margin rule on the same episodes of every world (added to those tables).
+.venv/bin/python scripts/evaluate_worlds.py --controllers time_margin --out docs/results/worlds_time_margin
 .venv/bin/python scripts/render_results.py

@@ -58,6 +58,7 @@ from contingency_ros.simulator import Simulator
 
 CONTROLLERS = ("pi_star", "hcontrol_rbinit", "hcontrol_rbinit_go")
 HCONTROLS = CONTROLLERS[1:]
+ROOT = Path(__file__).resolve().parent.parent
 LABELS = {
     "pi_star": "π*",
     "hcontrol_rbinit": "H-control + init. (π*, π1 + init.)",
@@ -128,6 +129,15 @@ def analyse(runs: list[dict[str, list[EpisodeResult]]], step_reward: float) -> d
     return {"controllers": controllers, "rescues": split}
 
 
+def repository_path(path: Path) -> str:
+    """``path`` relative to the repository root when it lies inside the repository (the JSON
+    names no folder of the machine that wrote it); otherwise as given."""
+    try:
+        return path.resolve().relative_to(ROOT).as_posix()
+    except ValueError:
+        return str(path)
+
+
 def _f(x: float | None, fmt: str = ".3f") -> str:
     return "–" if x is None else format(x, fmt)
 
@@ -189,7 +199,7 @@ def main(argv: list[str] | None = None) -> int:
     bar.close()
     result = analyse(runs, scenario.reward.step)
     result.update({"seeds": args.seeds, "configs": args.configs, "overrides": args.overrides,
-                   "models": str(args.models), "scenario_sha256": scenario.digest()})
+                   "models": repository_path(args.models), "scenario_sha256": scenario.digest()})
     print(markdown(result))
     line = json.dumps(result)
     if args.json is not None:

@@ -14,9 +14,10 @@ if [ ! -f "$stamp" ]; then
   # Every extra: the ROS wheels, training (torch, pinned in setup.py to the CPU build on
   # local disk; an unpinned torch pulls a CUDA build) and plotting, the tests, the benchmarks.
   # view: foxglove-sdk for viewer_node (contingency-stack --view).
+  # baselines: pomdp-py for contingency-eval --controllers pomcp.
   # (The filtered lines are pip's notes about index folders of this machine's pip config.)
-  .venv/bin/python -m pip install -q -e '.[ros,train,plot,test,bench,view]' 2>&1 | grep -v 'is ignored' >&2 || true
-  .venv/bin/python -c "import contingency_ros, torch, gymnasium, matplotlib, numba, rclpy, foxglove" || {
+  .venv/bin/python -m pip install -q -e '.[ros,train,plot,test,bench,view,sumo,baselines]' 2>&1 | grep -v 'is ignored' >&2 || true
+  .venv/bin/python -c "import contingency_ros, torch, gymnasium, matplotlib, numba, rclpy, foxglove, pomdp_py" || {
     echo "setup failed: see pip output above" >&2; exit 1; }
   rm -f .venv/.installed-*
   touch "$stamp"

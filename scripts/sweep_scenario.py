@@ -32,7 +32,13 @@ from tqdm import tqdm
 
 from contingency_ros.checkpoint import CheckpointError
 from contingency_ros.cli.demo import DEFAULT_MODELS
-from contingency_ros.evaluation import KNOWN_CONTROLLERS, EvalSpec, default_jobs, evaluate
+from contingency_ros.evaluation import (
+    KNOWN_CONTROLLERS,
+    EvalSpec,
+    canonical_controller,
+    default_jobs,
+    evaluate,
+)
 from contingency_ros.scenario import ScenarioError, load_scenario
 
 
@@ -58,7 +64,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="evaluation seeds (default 10 11 12 13, the validation seeds)")
     ap.add_argument("--configs", type=int, default=200, help="configurations per seed")
     ap.add_argument("--controllers", nargs="+", default=["pi_star", "hcontrol_rbinit"],
-                    choices=KNOWN_CONTROLLERS, help="controllers to evaluate")
+                    choices=KNOWN_CONTROLLERS, type=canonical_controller,
+                    help="controllers to evaluate (former names are aliases)")
     ap.add_argument("--models", type=Path, default=DEFAULT_MODELS, help="checkpoint directory")
     ap.add_argument("--jobs", type=int, default=default_jobs(), help="worker processes")
     ap.add_argument("--out", type=Path, required=True, help="CSV file to write")

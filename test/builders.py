@@ -78,3 +78,4 @@ def runtime_topic_table(path: Path | None = None) -> dict[str, dict[str, object]
             "type": f"{package}/{'srv' if service else 'msg'}/{name}", "service": service,
             "publishers": nodes(publisher), "subscribers": nodes(subscribers)}
     return table
+

@@ -34,7 +34,7 @@ def rng() -> np.random.Generator:
 
 def _fail_on_node_exceptions(when: str) -> None:
     # Imported here: only tests that started a stack (and so imported rclpy) have probes.
-    testing = sys.modules.get("contingency_ros.ros.testing")
+    testing = sys.modules.get("contingency_testing.stack")
     if testing is None:
         return
     found = testing.unexpected_exceptions()

@@ -381,7 +381,8 @@ def test_cut_at_chunk_boundary(chunked: tuple[Path, list[tuple[str, str, bytes]]
 
 def test_damaged_chunk(chunked: tuple[Path, list[tuple[str, str, bytes]], list[int]],
                        tmp_path: Path) -> None:
-    """Bytes garbled inside the third chunk: the scan stops there, earlier chunks survive."""
+    """Bytes garbled inside the third chunk: the plain scan stops there; recover skips that
+    chunk and keeps the ones before and after it."""
     path, msgs, ends = chunked
     data = bytearray(path.read_bytes())
     middle = (ends[1] + ends[2]) // 2
@@ -392,8 +393,11 @@ def test_damaged_chunk(chunked: tuple[Path, list[tuple[str, str, bytes]], list[i
     got = [r for r in sc.records()]
     assert got and sc.problem is not None
     report = recover(bad, tmp_path / "ok.mcap")
-    assert report.messages == 20
-    assert [m.data for m in iter_messages(tmp_path / "ok.mcap")] == [d for _, _, d in msgs[:20]]
+    kept = msgs[:20] + msgs[30:]
+    assert report.messages == len(kept) == len(msgs) - PER_CHUNK
+    assert [m.data for m in iter_messages(tmp_path / "ok.mcap")] == [d for _, _, d in kept]
+    assert report.state().startswith("was damaged: damaged chunk at byte")
+    assert report.dropped_messages == PER_CHUNK and report.finished
 
 
 def test_recover_complete_file_keeps_everything(episode_bag: Path, tmp_path: Path) -> None:

@@ -14,7 +14,7 @@ import pytest
 import yaml
 from builtin_interfaces.msg import Duration, Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import AccelStamped, Point
+from geometry_msgs.msg import AccelStamped, Point, TransformStamped
 from mcap.reader import make_reader
 from mcap_ros2.reader import read_ros2_messages
 from nav_msgs.msg import Odometry
@@ -30,6 +30,7 @@ from std_msgs.msg import (
     String,
     UInt8MultiArray,
 )
+from tf2_msgs.msg import TFMessage
 from visualization_msgs.msg import Marker, MarkerArray
 
 from contingency_msgs.msg import GroundTruth, PerceivedScene, PerceivedTarget, TargetTruth
@@ -54,6 +55,9 @@ EXPECTED_DEPENDENCIES = {
         "contingency_msgs/PerceivedTarget", "std_msgs/Header", "builtin_interfaces/Time"],
     "contingency_msgs/msg/GroundTruth": [
         "contingency_msgs/TargetTruth", "std_msgs/Header", "builtin_interfaces/Time"],
+    "tf2_msgs/msg/TFMessage": [
+        "geometry_msgs/TransformStamped", "geometry_msgs/Transform", "geometry_msgs/Quaternion",
+        "geometry_msgs/Vector3", "std_msgs/Header", "builtin_interfaces/Time"],
     "visualization_msgs/msg/MarkerArray": [
         "visualization_msgs/Marker", "builtin_interfaces/Duration", "geometry_msgs/Point",
         "geometry_msgs/Pose", "geometry_msgs/Quaternion", "geometry_msgs/Vector3",
@@ -163,6 +167,12 @@ def sample_messages(rng: np.random.Generator) -> list[tuple[str, str, Any]]:
         od.pose.pose.position.x, od.twist.twist.linear.x = rng.normal(size=2).tolist()
         od.pose.covariance = rng.normal(size=36).tolist()
         out.append(("/sim/ego_odom", "nav_msgs/msg/Odometry", od))
+        tf = TFMessage(transforms=[TransformStamped(child_frame_id=c) for c in ("ego", "target_3")])
+        for tr in tf.transforms:
+            tr.header.stamp, tr.header.frame_id = t, "map"
+            v, q = tr.transform.translation, tr.transform.rotation
+            v.x, v.y, v.z, q.z, q.w = rng.normal(size=5).tolist()
+        out.append(("/tf", "tf2_msgs/msg/TFMessage", tf))
     for i in range(5):
         m = Marker(ns="targets", id=i, type=Marker.CUBE, action=Marker.ADD,
                    color=ColorRGBA(r=1.0, g=0.5, b=0.0, a=1.0), lifetime=Duration(sec=1))

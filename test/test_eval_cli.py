@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -14,14 +15,21 @@ from contingency_ros.checkpoint import load_policy, save_policy
 from contingency_ros.cli.eval import main
 from contingency_ros.episodes import run_hcontrol, run_policy, sample_initial_configurations
 from contingency_ros.estimation import SceneEstimator
-from contingency_ros.evaluation import LABELS, PRIVILEGED
+from contingency_ros.evaluation import (
+    CONTROLLER_ALIASES,
+    HCONTROL_RBINIT_PI2,
+    LABELS,
+    PRIVILEGED,
+    canonical_controller,
+    canonical_result,
+)
 from contingency_ros.planner import ContingencyPlanner
 from contingency_ros.qnetwork import QNetwork
 from contingency_ros.scenario import Scenario
 from contingency_ros.simulator import Simulator
 
 CONTROLLERS = ("pi_star", "pi1", "pi1_rbinit", "hcontrol", "hcontrol_rbinit", "pi2_rbinit",
-               "hcontrol_rbinit2")
+               "hcontrol_rbinit_pi1_pi2")
 # Table 1 of the paper: row label, success rate, average score.
 PAPER = {
     "pi_star": ("π*", "0.496", "-1.200"),
@@ -30,8 +38,8 @@ PAPER = {
     "hcontrol": ("H-control without replay buffer init.", "0.890", "-1.380"),
     "hcontrol_rbinit": ("H-control with replay buffer init.", "1.000", "-1.238"),
     "pi2_rbinit": ("π2 with replay buffer init.", "—", "—"),
-    "hcontrol_rbinit2": ("H-control with replay buffer init., two contingency policies (π1, π2)",
-                         "—", "—"),
+    "hcontrol_rbinit_pi1_pi2": ("H-control with replay buffer init., two contingency policies "
+                                "(π1, π2)", "—", "—"),
 }
 
 
@@ -185,7 +193,49 @@ def test_eval_leaves_out_controllers_whose_checkpoints_the_models_lack(
     out = tmp_path / "pair.json"
     assert run([*base_args(pair), "--json", str(out)]) == 0
     err = capsys.readouterr().err
-    assert "leaving out pi2_rbinit, hcontrol_rbinit2: no checkpoint of pi2_rbinit" in err
+    assert "leaving out pi2_rbinit, hcontrol_rbinit_pi1_pi2: no checkpoint of pi2_rbinit" in err
     assert list(json.loads(out.read_text())["controllers"]) == list(CONTROLLERS[:5])
-    assert run([*base_args(pair), "--controllers", "hcontrol_rbinit2"]) == 2
-    assert "pi2_rbinit.safetensors" in capsys.readouterr().err
+    for name in ("hcontrol_rbinit_pi1_pi2", "hcontrol_rbinit2"):     # today's name, its alias
+        assert run([*base_args(pair), "--controllers", name]) == 2
+        assert "pi2_rbinit.safetensors" in capsys.readouterr().err
+
+
+def test_eval_former_controller_name_is_an_alias(models: Path, tmp_path: Path,
+                                                 capsys: pytest.CaptureFixture[str]) -> None:
+    """``--controllers hcontrol_rbinit2`` (the name before the rename) evaluates
+    hcontrol_rbinit_pi1_pi2 and writes it under the new name; --help says it is an alias."""
+    assert CONTROLLER_ALIASES == {"hcontrol_rbinit2": HCONTROL_RBINIT_PI2}
+    assert HCONTROL_RBINIT_PI2 == "hcontrol_rbinit_pi1_pi2"
+    assert canonical_controller("hcontrol_rbinit2") == HCONTROL_RBINIT_PI2
+    assert canonical_controller("pi1") == "pi1"
+    out = tmp_path / "alias.json"
+    assert run([*base_args(models), "--controllers", "pi_star", "hcontrol_rbinit2",
+                "--json", str(out)]) == 0
+    assert list(json.loads(out.read_text())["controllers"]) == ["pi_star", HCONTROL_RBINIT_PI2]
+    capsys.readouterr()
+    assert run(["--help"]) == 0
+    assert ("hcontrol_rbinit2 is an alias of hcontrol_rbinit_pi1_pi2"
+            in " ".join(capsys.readouterr().out.split()))
+    assert run([*base_args(models), "--controllers", "hcontrol_rbinit3"]) == 2
+    assert "invalid choice: 'hcontrol_rbinit3'" in capsys.readouterr().err
+
+
+def test_results_with_the_former_controller_name_read_as_today_s() -> None:
+    """Results files written before the rename (docs/results keeps them) name the controller
+    hcontrol_rbinit2: as keys of controllers and aggregate, per run, and as a row's
+    controller; canonical_result gives today's name everywhere, in order, other keys kept."""
+    old: dict[str, Any] = {
+        "aggregate": {"pi_star": {"x": 1}, "hcontrol_rbinit2": {"x": 2}},
+        "runs": {"seed0": {"controllers": {"hcontrol_rbinit2": {"x": 3}, "pi1": {"x": 4}},
+                           "models": "models/runs/seed0"}},
+        "rows": [{"label": "H-control", "controller": "hcontrol_rbinit2", "samples": 10},
+                 {"label": "rule", "controller": "time_margin", "samples": None}],
+        "seeds": [0, 1]}
+    new = canonical_result(old)
+    assert list(new["aggregate"]) == ["pi_star", HCONTROL_RBINIT_PI2]
+    assert list(new["runs"]["seed0"]["controllers"]) == [HCONTROL_RBINIT_PI2, "pi1"]
+    assert new["runs"]["seed0"]["controllers"][HCONTROL_RBINIT_PI2] == {"x": 3}
+    assert [r["controller"] for r in new["rows"]] == [HCONTROL_RBINIT_PI2, "time_margin"]
+    assert new["seeds"] == [0, 1] and new["runs"]["seed0"]["models"] == "models/runs/seed0"
+    assert "hcontrol_rbinit2" in old["aggregate"]                # the argument is left as it is
+    assert canonical_result(new) == new

@@ -19,9 +19,20 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / "bench" / "multihost.py"
-DOMAIN = 61            # and 62 for the single-host run
 PREFIX = "cmhtest"     # namespaces and links: cmhtest-*
 RUN_TIMEOUT_S = 420.0
+
+
+def _domain_pair(shell_domain: str | None) -> int:
+    """The first of 61, 63, ... 229 that, with the next one, differs from ``shell_domain``
+    (the ROS_DOMAIN_ID of the user's shell), so that the bench's two domains are its own."""
+    for domain in range(61, 230, 2):
+        if shell_domain not in (str(domain), str(domain + 1)):
+            return domain
+    raise AssertionError(f"no free domain pair for ROS_DOMAIN_ID={shell_domain!r}")
+
+
+DOMAIN = _domain_pair(os.environ.get("ROS_DOMAIN_ID"))     # and DOMAIN + 1: the single host
 
 
 def _bench() -> ModuleType:
@@ -33,9 +44,29 @@ def _bench() -> ModuleType:
     return module
 
 
+def _self_and_ancestors() -> set[str]:
+    """The pids of this process and of every process above it (pytest, the shell that ran
+    it): their environment is the user's, not the bench's."""
+    pids: set[str] = set()
+    pid = os.getpid()
+    while pid > 0 and str(pid) not in pids:
+        pids.add(str(pid))
+        try:
+            stat = Path(f"/proc/{pid}/stat").read_text()
+        except OSError:
+            break
+        pid = int(stat.rsplit(")", 1)[1].split()[1])      # the field after the state
+    return pids
+
+
 def _processes_on_domains(domains: set[str]) -> list[str]:
+    """Pids of processes whose environment sets ROS_DOMAIN_ID to one of ``domains``, other
+    than this process and its ancestors."""
     found = []
+    mine = _self_and_ancestors()
     for env_file in Path("/proc").glob("[0-9]*/environ"):
+        if env_file.parent.name in mine:
+            continue
         try:
             env = env_file.read_bytes().split(b"\0")
         except OSError:
@@ -59,6 +90,26 @@ def test_compare_finds_a_different_decision() -> None:
     diffs = mh.compare(same, _episodes(["pi_star", "pi1"], 4))
     assert diffs == ["e0/d1: chosen, action ('pi1', 2) vs ('pi1', 4)"]
     assert any("chosen" in d for d in mh.compare(same, _episodes(["pi_star", "pi_star"], 2)))
+
+
+def test_domains_differ_from_the_shells_and_the_scan_skips_this_process() -> None:
+    assert _domain_pair(None) == 61 and _domain_pair("0") == 61
+    assert _domain_pair("61") == 63 and _domain_pair("62") == 63 and _domain_pair("63") == 61
+    assert os.environ.get("ROS_DOMAIN_ID") not in (str(DOMAIN), str(DOMAIN + 1))
+    mine = _self_and_ancestors()
+    assert str(os.getpid()) in mine and str(os.getppid()) in mine
+    # A child with this process's domain in its environment is found; this process is not.
+    own = os.environ.get("ROS_DOMAIN_ID", "")
+    domain = own if own else "219"
+    env = {**os.environ, "ROS_DOMAIN_ID": domain}
+    child = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"], env=env)
+    try:
+        found = _processes_on_domains({domain})
+        assert str(child.pid) in found
+        assert not mine & set(found), (mine, found)
+    finally:
+        child.kill()
+        child.wait()
 
 
 def test_stack_across_network_namespaces(tmp_path: Path) -> None:
@@ -94,7 +145,7 @@ def test_stack_across_network_namespaces(tmp_path: Path) -> None:
     assert summary["leftover_processes"] == []
     assert summary["multihost_decisions_per_s"] > 0
     # Each policy host held only its own checkpoint; the planner host none.
-    assert ("pistar: config/stack.yaml, fastdds.xml, models/pi_star.json, "
-            "models/pi_star.safetensors; pi1: config/stack.yaml, fastdds.xml, "
-            "models/pi1_rbinit.json, models/pi1_rbinit.safetensors; planner: config/stack.yaml, "
-            "fastdds.xml;") in out
+    assert ("pistar: config/paper_pair.yaml, fastdds.xml, models/pi_star.json, "
+            "models/pi_star.safetensors; pi1: config/paper_pair.yaml, fastdds.xml, "
+            "models/pi1_rbinit.json, models/pi1_rbinit.safetensors; planner: "
+            "config/paper_pair.yaml, fastdds.xml;") in out

@@ -28,16 +28,16 @@ PYTHON_KEYS = {"numpy": "python3-numpy", "yaml": "python3-yaml", "tqdm": "python
                "zstandard": None, "lz4": None}
 PIP_NAMES = {"yaml": "pyyaml", "mcap_ros2": "mcap-ros2-support"}
 EXTRAS = {"torch": "train", "gymnasium": "train", "matplotlib": "plot", "foxglove": "view",
-          "websockets": "view"}
+          "websockets": "view", "libsumo": "sumo", "sumolib": "sumo", "pomdp_py": "baselines"}
 PIP_NAMES["foxglove"] = "foxglove-sdk"
+PIP_NAMES["pomdp_py"] = "pomdp-py"
 # Modules that may import an extra (lazily, inside the function that needs it, where noted).
 EXTRA_USERS = {
     "contingency_ros/qnetwork.py", "contingency_ros/env.py", "contingency_ros/drawing.py",
     "contingency_ros/checkpoint.py",            # lazily: network() and q_values_match()
     "contingency_ros/bag/plot.py",              # lazily
-    "contingency_ros/ros/testing.py",           # lazily: random-weight checkpoints for tests
     "viewer_node/node.py",                      # main.py checks for foxglove before importing it
-    "contingency_ros/ros/ws_client.py",         # lazily: the Foxglove client of tests, benches
+    "contingency_ros/baselines/pomcp.py",       # evaluation.py imports it only for pomcp
 }
 
 
@@ -45,6 +45,7 @@ def runtime_files() -> list[Path]:
     files = [p for d in ("contingency_ros", *sorted(OWN - {"contingency_ros"}))
              for p in (REPO / d).rglob("*.py")]
     files += sorted((REPO / "launch").glob("*.py")) + sorted((REPO / "scripts" / "nodes").glob("*"))
+    files.append(REPO / "scripts" / "ros2_executable")
     return [p for p in files if "__pycache__" not in p.parts]
 
 
@@ -84,7 +85,8 @@ def setup_requirements() -> tuple[set[str], dict[str, set[str]]]:
 
 def test_package_xml_declares_every_import() -> None:
     deps = package_xml()
-    exec_deps = deps.get("exec_depend", set())
+    # <depend> is a build and an exec dependency (format 3).
+    exec_deps = deps.get("exec_depend", set()) | deps.get("depend", set())
     readme = (REPO / "README.md").read_text()
     install, extras = setup_requirements()
     by_root: dict[str, list[str]] = {}
@@ -114,12 +116,13 @@ def test_package_xml_declares_every_import() -> None:
     keys = {v for v in PYTHON_KEYS.values() if v}
     unused = exec_deps - set(by_root) - keys
     assert not unused, unused
-    # The ROS interfaces the issue names, and the extras that the setup installs.
+    # The ROS interfaces the nodes use, and the extras that the setup installs.
     for name in ("rclpy", "std_srvs", "rcl_interfaces", "ament_index_python", "launch",
                  "launch_ros", "contingency_msgs", "python3-numpy", "python3-yaml"):
         assert name in exec_deps, name
     assert {"torch", "gymnasium", "matplotlib"}.isdisjoint(install)
-    assert "[ros,train,plot,test,bench,view]" in (REPO / "scripts" / "setup_env.sh").read_text()
+    setup_env = (REPO / "scripts" / "setup_env.sh").read_text()
+    assert "[ros,train,plot,test,bench,view,sumo,baselines]" in setup_env
 
 
 BLOCKED = ("torch", "gymnasium", "matplotlib")
@@ -200,3 +203,61 @@ def test_numpy_forward_equals_torch(name: str) -> None:
     assert q.dtype == np.float32 and q.shape == q32_torch.shape
     assert np.max(np.abs(q - q32_torch) / np.maximum(1.0, np.abs(q32_torch))) <= 2e-5
     np.testing.assert_array_equal(policy(obs.astype(np.float32)), q32_torch.argmax(axis=1))
+
+
+def test_every_ros2_executable_is_the_one_launcher() -> None:
+    """scripts/nodes/<name> (what `ros2 run contingency_ros <name>` finds) is a link to
+    scripts/ros2_executable, which runs the main() of the module its ENTRY_POINTS gives that name;
+    a name it does not know exits 2 with the known names."""
+    import importlib
+    import runpy
+
+    launcher = REPO / "scripts" / "ros2_executable"
+    entry_points = runpy.run_path(str(launcher), run_name="not_main")["ENTRY_POINTS"]
+    links = sorted((REPO / "scripts" / "nodes").iterdir())
+    assert [p.name for p in links] == sorted(entry_points)
+    for link in links:
+        assert link.is_symlink() and link.resolve() == launcher.resolve(), link
+        assert callable(importlib.import_module(entry_points[link.name]).main), link.name
+    import shutil
+    import tempfile
+    with tempfile.TemporaryDirectory() as tmp:
+        stray = Path(tmp) / "no_such_node"
+        shutil.copy(launcher, stray)
+        out = subprocess.run([sys.executable, str(stray)], capture_output=True, text=True,
+                             check=False)
+    assert out.returncode == 2
+    assert "no_such_node: not an executable of contingency_ros (one of planner_node," in out.stderr
+
+
+def test_test_helpers_are_not_installed() -> None:
+    """The tests' and benchmarks' helpers (contingency_testing: node processes with a probe,
+    random-weight checkpoints, the Foxglove client) are not part of what setup.py installs, and
+    nothing installed imports them."""
+    tree = ast.parse((REPO / "setup.py").read_text())
+    text = ast.unparse(tree)
+    assert "contingency_testing" not in text
+    assert not (REPO / "contingency_ros" / "ros" / "testing.py").exists()
+    for path in runtime_files():
+        assert "contingency_testing" not in imported_roots(path) | _all_roots(path), path
+
+
+def _all_roots(path: Path) -> set[str]:
+    tree = ast.parse(path.read_text(), str(path))
+    return {a.name.split(".")[0] for n in ast.walk(tree) if isinstance(n, ast.Import)
+            for a in n.names} | {n.module.split(".")[0] for n in ast.walk(tree)
+                                 if isinstance(n, ast.ImportFrom) and n.module and not n.level}
+
+
+def test_the_declared_license_is_the_license_file() -> None:
+    """package.xml and setup.py declare Apache-2.0, and LICENSE holds that license's full text
+    (its terms and conditions to the end, not a notice pointing elsewhere)."""
+    licenses = [el.text for el in ET.parse(REPO / "package.xml").getroot().iter("license")]
+    assert licenses == ["Apache-2.0"]
+    assert 'license="Apache-2.0"' in (REPO / "setup.py").read_text()
+    text = (REPO / "LICENSE").read_text()
+    assert text.lstrip().startswith("Apache License\n")
+    for clause in ("TERMS AND CONDITIONS FOR USE, REPRODUCTION, AND DISTRIBUTION",
+                   "1. Definitions.", "9. Accepting Warranty or Additional Liability.",
+                   "END OF TERMS AND CONDITIONS"):
+        assert clause in text, clause

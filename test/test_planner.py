@@ -517,7 +517,8 @@ def test_policies_the_margin_makes_equally_unsafe_are_told_apart_without_it(
 
     def fake(self: ContingencyPlanner, state: SimState, mu: NDArray[np.int8],
              weights: NDArray[np.float64], policies: Sequence[Policy],
-             margin_m: object = None, by_behaviour: object = None) -> RolloutResult:
+             margin_m: object = None, by_behaviour: object = None,
+             gap_keeping: object = None) -> RolloutResult:
         calls.append(margin_m is not None)
         hit = np.array([[True], [True]]) if margin_m is not None else np.array([[True], [False]])
         clear = np.array([[5], [9]]) if margin_m is not None else np.array([[20], [9]])

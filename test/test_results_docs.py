@@ -44,3 +44,17 @@ def test_a_changed_figure_is_caught() -> None:
     assert first_rate is not None
     tampered = text.replace(m.group(1), m.group(1).replace(first_rate.group(2), "0.123", 1))
     assert tampered != text and render.render(tampered) == text
+
+
+def test_results_files_are_read_with_today_s_controller_names() -> None:
+    """docs/results/*.json written before the rename name H-control + init. over π*, π1 + init.
+    and π2 + init. hcontrol_rbinit2; the renderer reads them as hcontrol_rbinit_pi1_pi2."""
+    from contingency_ros.evaluation import CONTROLLER_ALIASES, HCONTROL_RBINIT_PI2
+
+    render = load_script("render_results")
+    for name in ("table1", "baselines", "worlds/sumo"):
+        result = render.load(name)
+        controllers = (result["aggregate"] if "aggregate" in result
+                       else {r["controller"]: r for r in result["rows"]})
+        assert HCONTROL_RBINIT_PI2 in controllers, name
+        assert not set(CONTROLLER_ALIASES) & set(controllers), name

@@ -1,5 +1,5 @@
 """The package under the real ROS 2 command-line tools: ``ros2 pkg``, ``ros2 run``, ``ros2 launch``,
-``ros2 topic echo``, ``ros2 param set``, ``ros2 service call``.
+``ros2 topic echo``, ``ros2 param set``, ``ros2 service call``, ``ros2 lifecycle``.
 
 Where the tools come from: a ROS 2 install when ``ros2`` is on PATH with ROS_DISTRO set (the
 package must then be in it: colcon build and source the install); otherwise the kit in
@@ -55,13 +55,14 @@ def _find_kit() -> Path:
 KIT_INSTALL = _find_kit()
 TEST_VENV = REPO / ".venv" / "ros2cli-test-venv"
 DOMAINS = {"pkg": 181, "run": 182, "launch_done": 183, "launch_ctrl_c": 184, "launch_bad": 185,
-           "launch_early_ctrl_c": 186}
+           "launch_early_ctrl_c": 186, "lifecycle": 187, "launch_unconfigured": 188}
 NODES = ("sim_node", "policy_node", "planner_node", "recorder_node", "stack_summary", "viewer_node")
 # What goes into the test venv: a change to any of these reinstalls the package.
-INSTALLED = ("setup.py", "setup.cfg", "package.xml", "resource", "launch", "config", "models",
-             "scripts/nodes", "scripts/install.sh", "scripts/build_msgs.sh", "contingency_msgs",
-             "contingency_ros", "sim_node", "policy_nodes", "planner_node", "recorder_node",
-             "viewer_node")
+INSTALLED = ("setup.py", "setup.cfg", "package.xml", "LICENSE", "NOTICE", "resource", "launch",
+             "config", "models",
+             "scripts/nodes", "scripts/ros2_executable", "scripts/install.sh",
+             "scripts/build_msgs.sh", "contingency_msgs", "interfaces", "contingency_ros",
+             "sim_node", "policy_nodes", "planner_node", "recorder_node", "viewer_node")
 STOP_DEADLINE_S = 15.0
 
 
@@ -95,8 +96,10 @@ def _path_without_venvs() -> str:
 
 
 def _child_env_base() -> dict[str, str]:
-    """This process's environment without what its venv put there (ROS_NOTES: the wheels'
-    bootstrap variable and LD_LIBRARY_PATH must not cross venvs)."""
+    """This process's environment without what its venv put there. The ROS wheels' bootstrap
+    (``ros_wheels_bootstrapper``) re-executes Python once with its own prefix's ``ros_*.libs``
+    on LD_LIBRARY_PATH and sets _ROS_WHEELS_BOOTSTRAP_COMPLETE; a child that inherited both
+    from another venv would skip its own bootstrap and load that venv's libraries."""
     env = {k: v for k, v in os.environ.items()
            if k not in ("_ROS_WHEELS_BOOTSTRAP_COMPLETE", "VIRTUAL_ENV", "PYTHONHOME")}
     env["PATH"] = _path_without_venvs()
@@ -204,7 +207,8 @@ def tools() -> Tools:
 # ----------------------------------------------------------------------------- processes
 def _reset_sigint() -> None:
     # Started from a non-interactive shell with `&`, this process (and so each child) may have
-    # SIGINT ignored, and `ros2 launch` would then never see it (ROS_NOTES).
+    # SIGINT ignored (a shell without job control ignores it in background commands, and an
+    # ignored signal stays ignored across exec), and `ros2 launch` would then never see it.
     signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
@@ -304,6 +308,12 @@ def ros2(tools: Tools, env: Mapping[str, str], *args: str, timeout_s: float = 60
                           start_new_session=True, preexec_fn=_reset_sigint)
 
 
+# Seconds a --no-daemon verb waits for the graph. The CLI's defaults (0.5 s of discovery, a 1 s
+# wait for the node) are often too short while the lockstep stack keeps both cores busy: the
+# node is up, but its discovery data has not reached the new CLI participant yet.
+LOOKUP_S = "5"
+
+
 def ros2_retrying(tools: Tools, env: Mapping[str, str], *args: str, until: str,
                   tries: int = 6) -> subprocess.CompletedProcess[str]:
     """A ros2 verb that looks the node up in the graph: ``--no-daemon`` discovery may not have
@@ -335,13 +345,14 @@ def test_pkg_executables(tools: Tools, tmp_path: Path) -> None:
 
 # ----------------------------------------------------------------------------- ros2 run
 class RunStack:
-    """sim_node (autostart false), policy_pi_star, policy_pi1, planner_node and recorder_node,
-    each started with `ros2 run` as docs/runtime.md says, and a probe in this process."""
+    """sim_node (autostart false), policy_pi_star, policy_pi1_rbinit, planner_node and
+    recorder_node, each started with `ros2 run` as docs/runtime.md says, and a probe in this
+    process."""
 
-    NAMES = ("sim_node", "policy_pi_star", "policy_pi1", "planner_node", "recorder_node")
+    NAMES = ("sim_node", "policy_pi_star", "policy_pi1_rbinit", "planner_node", "recorder_node")
 
     def __init__(self, tools: Tools, tmp: Path) -> None:
-        from contingency_ros.ros.testing import Probe
+        from contingency_testing.stack import Probe
 
         self.tools, self.tmp = tools, tmp
         self.env = tools.env(DOMAINS["run"], tmp / "ros")
@@ -352,8 +363,8 @@ class RunStack:
                          "-p", "sim_node:autostart:=false"],
             "policy_pi_star": ["policy_node", "--ros-args", "--params-file", params,
                                "-r", "__node:=policy_pi_star"],
-            "policy_pi1": ["policy_node", "--ros-args", "--params-file", params,
-                           "-r", "__node:=policy_pi1"],
+            "policy_pi1_rbinit": ["policy_node", "--ros-args", "--params-file", params,
+                                  "-r", "__node:=policy_pi1_rbinit"],
             "planner_node": ["planner_node", "--ros-args", "--params-file", params],
             "recorder_node": ["recorder_node", "--ros-args", "--params-file", params,
                               "-p", f"recorder_node:output_dir:={self.bags}"],
@@ -376,7 +387,7 @@ class RunStack:
 
     def wait_usable(self) -> None:
         m = self.probe.monitor
-        assert self.probe.wait(lambda: m.usable_policies() == ["pi_star", "pi1"], 90.0,
+        assert self.probe.wait(lambda: m.usable_policies() == ["pi_star", "pi1_rbinit"], 90.0,
                                self.check), (m.policies, self.logs())
 
     def ensure_driving(self) -> None:
@@ -458,22 +469,22 @@ ECHOES: list[tuple[str, str, bool, Any]] = [
      and isinstance(d["targets"], list) and d["decision"] >= 0),
     ("/planner/decision", "contingency_msgs/msg/PlannerDecision", False,
      lambda d: re.fullmatch(r"e\d+/d\d+", d["header"]["frame_id"]) is not None
-     and d["source"] in ("policy_node", "mirror") and d["chosen"] in ("pi_star", "pi1")
-     and [p["name"] for p in d["policies"]] == ["pi_star", "pi1"]
+     and d["source"] in ("policy_node", "mirror") and d["chosen"] in ("pi_star", "pi1_rbinit")
+     and [p["name"] for p in d["policies"]] == ["pi_star", "pi1_rbinit"]
      and all(0.0 <= t["p_aggressive"] <= 1.0 for t in d["targets"])),
     ("/sim/ground_truth", "contingency_msgs/msg/GroundTruth", True,
      lambda d: d["seed"] == 0 and all(t["behaviour"] in (0, 1) for t in d["targets"])),
     ("/sim/episode", "contingency_msgs/msg/EpisodeEvent", True,
      lambda d: d["event"] in ("start", "end") and d["seed"] == 0),
     ("/planner/policies", "contingency_msgs/msg/PlannerPolicies", True,
-     lambda d: d["usable"] == ["pi_star", "pi1"]
+     lambda d: d["usable"] == ["pi_star", "pi1_rbinit"]
      and {p["state"] for p in d["policies"]} == {"usable"}),
-    ("/policy/pi1/description", "contingency_msgs/msg/PolicyDescription", True,
-     lambda d: d["name"] == "pi1" and d["role"] == "contingency"
+    ("/policy/pi1_rbinit/description", "contingency_msgs/msg/PolicyDescription", True,
+     lambda d: d["name"] == "pi1_rbinit" and d["role"] == "contingency"
      and json.loads(d["metadata_json"])["weights_sha256"] == d["weights_sha256"]),
     ("/planner/command", "geometry_msgs/msg/AccelStamped", False,
      lambda d: re.fullmatch(r"e\d+/d\d+", d["header"]["frame_id"]) is not None),
-    ("/policy/pi1/action", "contingency_msgs/msg/PolicyAction", False,
+    ("/policy/pi1_rbinit/action", "contingency_msgs/msg/PolicyAction", False,
      lambda d: len(d["q_values"]) == 6 and 0 <= d["action"] < 6
      and re.fullmatch(r"[0-9a-f]{64}", d["weights_sha256"]) is not None),
     ("/sim/observation", "std_msgs/msg/Float32MultiArray", False,
@@ -511,6 +522,14 @@ def test_ros2_topic_echo_decodes_the_topics(run_stack: RunStack) -> None:
     assert not failures, "\n".join(failures)
 
 
+MANAGED = ("sim_node", "policy_node", "planner_node")     # the lifecycle nodes' executables
+LIFECYCLE_SERVICES = {"change_state": "ChangeState", "get_state": "GetState",
+                      "get_available_states": "GetAvailableStates",
+                      "get_available_transitions": "GetAvailableTransitions",
+                      "get_transition_graph": "GetAvailableTransitions"}
+LIFECYCLE_ENDPOINTS = ("/transition_event", *(f"/{srv}" for srv in LIFECYCLE_SERVICES))
+
+
 def _node_info(text: str) -> dict[str, dict[str, str]]:
     """``ros2 node info`` output: section ("Subscribers", "Publishers", "Service Servers",
     ...) -> {name: type}."""
@@ -534,7 +553,7 @@ def test_ros2_node_info_shows_the_documented_endpoints(run_stack: RunStack) -> N
 
     run_stack.ensure_driving()
     table = runtime_topic_table()
-    policies = {"policy_pi_star": "pi_star", "policy_pi1": "pi1"}
+    policies = {"policy_pi_star": "pi_star", "policy_pi1_rbinit": "pi1_rbinit"}
     executable = {"sim_node": "sim_node", "planner_node": "planner_node",
                   "recorder_node": "recorder_node", **dict.fromkeys(policies, "policy_node")}
 
@@ -562,17 +581,30 @@ def test_ros2_node_info_shows_the_documented_endpoints(run_stack: RunStack) -> N
     failures = []
     for node in executable:
         want = expected(node)
+        # The standard lifecycle endpoints of a managed node (docs/runtime.md says every one
+        # has them) are not in the table: they are checked apart from it.
+        lifecycle = ({"Publishers": {f"/{node}/transition_event":
+                                     "lifecycle_msgs/msg/TransitionEvent"},
+                      "Service Servers": {f"/{node}/{srv}": f"lifecycle_msgs/srv/{typ}"
+                                          for srv, typ in LIFECYCLE_SERVICES.items()}}
+                     if executable[node] in MANAGED else {})
         for _ in range(10):         # --no-daemon: discovery may not be complete at once
             out = ros2(run_stack.tools, run_stack.env, "node", "info", "--no-daemon",
-                       f"/{node}")
+                       "--spin-time", LOOKUP_S, f"/{node}")
             shown = _node_info(out.stdout)
             got = {section: {n: t for n, t in shown.get(section, {}).items() if n in every}
                    for section in want}
-            if got == want:
+            shown_lifecycle = {section: {n: t for n, t in shown.get(section, {}).items()
+                                         if n.endswith(LIFECYCLE_ENDPOINTS)}
+                               for section in ("Publishers", "Service Servers")}
+            wanted_lifecycle = {section: lifecycle.get(section, {})
+                                for section in ("Publishers", "Service Servers")}
+            if got == want and shown_lifecycle == wanted_lifecycle:
                 break
             time.sleep(0.5)
-        if got != want:
+        if got != want or shown_lifecycle != wanted_lifecycle:
             failures.append(f"/{node}: documented {want}\nshown (table topics) {got}\n"
+                            f"lifecycle endpoints {wanted_lifecycle}, shown {shown_lifecycle}\n"
                             f"{out.stdout}{out.stderr}")
     assert not failures, "\n\n".join(failures)
 
@@ -585,33 +617,37 @@ def test_ros2_param_set_swaps_a_checkpoint_while_driving(run_stack: RunStack) ->
     new = _weights_digest(tools.share / "models" / "pi1")
     assert old != new
 
-    def pi1_digest_in_decisions() -> set[str]:
+    def pi1_rbinit_digests() -> set[str]:
         return {p["weights_sha256"] for _, d in list(m.decisions)[-20:]
-                for p in d.get("policies", []) if p.get("name") == "pi1"}
+                for p in d.get("policies", []) if p.get("name") == "pi1_rbinit"}
 
-    assert run_stack.probe.wait(lambda: pi1_digest_in_decisions() == {old}, 30.0,
-                                run_stack.check), pi1_digest_in_decisions()
-    out = ros2_retrying(tools, env, "param", "set", "--no-daemon", "/policy_pi1", "checkpoint",
+    assert run_stack.probe.wait(lambda: pi1_rbinit_digests() == {old}, 30.0,
+                                run_stack.check), pi1_rbinit_digests()
+    out = ros2_retrying(tools, env, "param", "set", "--no-daemon", "--timeout", LOOKUP_S,
+                        "/policy_pi1_rbinit", "checkpoint",
                         "models/pi1", until="Set parameter|failed")
     assert "Set parameter successful" in out.stdout, out.stdout + out.stderr
     # The planner mirrors the new weights and keeps driving with them.
-    assert run_stack.probe.wait(lambda: pi1_digest_in_decisions() == {new}, 30.0,
-                                run_stack.check), (pi1_digest_in_decisions(), run_stack.logs())
+    assert run_stack.probe.wait(lambda: pi1_rbinit_digests() == {new}, 30.0,
+                                run_stack.check), (pi1_rbinit_digests(), run_stack.logs())
     count = m.decision_count
 
-    bad = ros2_retrying(tools, env, "param", "set", "--no-daemon", "/policy_pi1", "checkpoint",
+    bad = ros2_retrying(tools, env, "param", "set", "--no-daemon", "--timeout", LOOKUP_S,
+                        "/policy_pi1_rbinit", "checkpoint",
                         str(run_stack.tmp / "no_such_policy"), until="Set parameter|failed")
     said = bad.stdout + bad.stderr
     assert re.search(r"Setting parameter failed: checkpoint '.*no_such_policy' not found", said), (
         said)
     run_stack.check()                  # the refusal left the node running
-    got = ros2_retrying(tools, env, "param", "get", "--no-daemon", "/policy_pi1", "checkpoint",
+    got = ros2_retrying(tools, env, "param", "get", "--no-daemon", "--timeout", LOOKUP_S,
+                        "/policy_pi1_rbinit", "checkpoint",
                         until="String value", tries=20)
     assert "String value is: models/pi1" in got.stdout, (got.stdout + got.stderr,
                                                          run_stack.logs())
-    # The refused file changed nothing: pi1 still serves the new weights, and the stack drives.
+    # The refused file changed nothing: pi1_rbinit still serves the new weights, and the
+    # stack drives.
     assert run_stack.probe.wait(lambda: m.decision_count >= count + 20, 30.0, run_stack.check)
-    assert pi1_digest_in_decisions() == {new}
+    assert pi1_rbinit_digests() == {new}
 
 
 def test_ros2_run_nodes_stop_on_ctrl_c(run_stack: RunStack) -> None:
@@ -619,6 +655,90 @@ def test_ros2_run_nodes_stop_on_ctrl_c(run_stack: RunStack) -> None:
     assert codes == dict.fromkeys(RunStack.NAMES, 0), (codes, run_stack.logs())
     left = {n: p.leftovers() for n, p in run_stack.procs.items()}
     assert not any(left.values()), left
+
+
+# ----------------------------------------------------------------------------- ros2 lifecycle
+def test_ros2_lifecycle_brings_the_nodes_up_and_down(tools: Tools, tmp_path: Path) -> None:
+    """The managed nodes started with ``activate_on_start:=false`` (`ros2 run`) wait
+    unconfigured; ``ros2 lifecycle nodes`` lists them, ``get`` says unconfigured, an invalid
+    transition is refused, ``set`` configure then activate each brings them up and the episodes
+    run (the sim's autostart); deactivating a policy node while driving makes the planner drop
+    it."""
+    from contingency_testing.stack import Probe
+
+    env = tools.env(DOMAINS["lifecycle"], tmp_path / "ros")
+    params = str(tools.share / "config" / "stack.yaml")
+    names = ("sim_node", "policy_pi_star", "policy_pi1_rbinit", "planner_node")
+    runs = {"sim_node": ["sim_node", "-p", "sim_node:min_usable_policies:=2"],
+            "policy_pi_star": ["policy_node", "-r", "__node:=policy_pi_star"],
+            "policy_pi1_rbinit": ["policy_node", "-r", "__node:=policy_pi1_rbinit"],
+            "planner_node": ["planner_node"]}
+    procs = {name: Proc([tools.ros2, "run", "contingency_ros", exe, "--ros-args",
+                         "--params-file", params, *args, "-p", "activate_on_start:=false"],
+                        env, tmp_path / f"{name}.log", cwd=tmp_path)
+             for name, (exe, *args) in runs.items()}
+    probe = Probe(DOMAINS["lifecycle"], name="ros2_lifecycle_probe")
+    m = probe.monitor
+
+    def check() -> None:
+        for name, p in procs.items():
+            assert p.popen.poll() is None, f"{name} exited ({p.popen.poll()}):\n{p.text[-3000:]}"
+
+    def lifecycle(*args: str, until: str = ".") -> subprocess.CompletedProcess[str]:
+        check()
+        verb, rest = args[0], args[1:]
+        return ros2_retrying(tools, env, "lifecycle", verb, "--no-daemon", "--spin-time",
+                             LOOKUP_S, *rest, until=until, tries=10)
+
+    def said(out: subprocess.CompletedProcess[str]) -> str:
+        return out.stdout + out.stderr
+
+    try:
+        listed = lifecycle("nodes", until="(?s)" + ".*".join(sorted(f"/{n}\n" for n in names)))
+        assert listed.stdout.split() == sorted(f"/{n}" for n in names), said(listed)
+        for name in names:
+            got = lifecycle("get", f"/{name}", until=r"\[\d\]")
+            assert got.stdout == "unconfigured [1]\n", said(got)
+        assert m.decision_count == 0 and not m.episodes
+
+        # activate from unconfigured: the CLI refuses it, naming what the state offers (the
+        # node's own change_state would answer success false); the state stays.
+        bad = lifecycle("set", "/sim_node", "activate", until="transition|Transition")
+        assert bad.returncode == 1, said(bad)
+        assert bad.stderr == ("Unknown transition requested, available ones are:\n"
+                              "- configure [1]\n- shutdown [5]\n"), said(bad)
+        assert lifecycle("get", "/sim_node", until=r"\[\d\]").stdout == "unconfigured [1]\n"
+
+        for transition in ("configure", "activate"):
+            for name in names:
+                out = lifecycle("set", f"/{name}", transition, until="Transitioning")
+                assert out.stdout == "Transitioning successful\n", (name, transition, said(out))
+        for name in names:
+            got = lifecycle("get", f"/{name}", until=r"\[\d\]")
+            assert got.stdout == "active [3]\n", (name, said(got))
+        assert probe.wait(lambda: m.decision_count >= 20, 60.0, check), (
+            "\n".join(p.text[-2000:] for p in procs.values()))
+
+        # pi1_rbinit's node deactivated while driving: the planner marks pi1_rbinit inactive
+        # at once and keeps driving with pi_star.
+        out = lifecycle("set", "/policy_pi1_rbinit", "deactivate", until="Transitioning")
+        assert out.stdout == "Transitioning successful\n", said(out)
+        assert lifecycle("get", "/policy_pi1_rbinit", until=r"\[\d\]").stdout == "inactive [2]\n"
+
+        def pi1_rbinit_state() -> str:
+            listed = {p["name"]: p for p in (m.policies or {}).get("policies", [])}
+            return str(listed.get("pi1_rbinit", {}).get("state", ""))
+
+        assert probe.wait(lambda: m.usable_policies() == ["pi_star"]
+                          and pi1_rbinit_state() == "inactive", 30.0, check), m.policies
+        count = m.decision_count
+        assert probe.wait(lambda: m.decision_count >= count + 20, 30.0, check)
+        recent = [d for _, d in list(m.decisions)[-10:]]
+        assert all(d.get("chosen") == "pi_star" for d in recent), recent
+    finally:
+        probe.close()
+        codes = {name: p.interrupt() for name, p in procs.items()}
+    assert codes == dict.fromkeys(names, 0), codes
 
 
 # ----------------------------------------------------------------------------- ros2 launch
@@ -655,8 +775,9 @@ def test_launch_runs_the_episodes_then_stops_every_node(tools: Tools, tmp_path: 
     assert re.search(r"^policy switches \d+, late commands \d+, fallback decisions \d+; "
                      r"\d+ decisions in", text, re.MULTILINE), text[-3000:]
     assert "the episodes are done: stopping the stack" in text
-    # Every node finished cleanly (none had to be SIGTERMed or SIGKILLed).
-    assert len(re.findall(r"process has finished cleanly", text)) == 6, text[-4000:]
+    # Every process finished cleanly (none had to be SIGTERMed or SIGKILLed): the sim, the
+    # three policy nodes, the planner, the recorder and stack_summary.
+    assert len(re.findall(r"process has finished cleanly", text)) == 7, text[-4000:]
     assert "process has died" not in text, text[-4000:]
 
     # record:=true bag_dir:=bags (relative to the working directory): one bag per episode.
@@ -675,7 +796,7 @@ def test_launch_realtime_with_a_params_file_then_ctrl_c(tools: Tools, tmp_path: 
     """mode:=realtime and params_file:= (a file with pi_star only) change what runs; Ctrl-C
     while it runs stops every process of the launch's session."""
     params = yaml.safe_load((tools.share / "config" / "stack.yaml").read_text())
-    del params["policy_pi1"]
+    del params["policy_pi1_rbinit"], params["policy_pi2_rbinit"]
     assert params["sim_node"]["ros__parameters"]["mode"] == "lockstep"   # the argument wins
     params_file = tmp_path / "one_policy.yaml"
     params_file.write_text(yaml.safe_dump(params))
@@ -685,7 +806,7 @@ def test_launch_realtime_with_a_params_file_then_ctrl_c(tools: Tools, tmp_path: 
         launch.text[-6000:])
     assert launch.wait_for(r"\[sim_node\]: realtime mode, seed 0, episodes unlimited", 5.0), (
         launch.text[-6000:])
-    assert "policy_pi1" not in launch.text
+    assert "policy_pi1_rbinit" not in launch.text and "policy_pi2_rbinit" not in launch.text
     running = session_processes(launch.pid)
     assert len(running) == 5, running      # ros2 launch, sim, pi_star, planner, stack_summary
     code = launch.interrupt()
@@ -694,6 +815,31 @@ def test_launch_realtime_with_a_params_file_then_ctrl_c(tools: Tools, tmp_path: 
     assert not launch.leftovers(), launch.leftovers()
     assert re.search(r"^\d+ episodes: success rate", text, re.MULTILINE), text[-3000:]
     assert "process has died" not in text, text[-4000:]
+
+
+def test_launch_activate_false_leaves_the_nodes_unconfigured(tools: Tools, tmp_path: Path,
+                                                             ) -> None:
+    """``activate:=false``: every managed node of the default stack waits unconfigured (``ros2
+    lifecycle get``), stack_summary prints the commands that bring them up, no episode starts,
+    and Ctrl-C stops everything."""
+    domain = DOMAINS["launch_unconfigured"]
+    launch = _launch(tools, domain, tmp_path, "activate:=false", "episodes:=0")
+    env = tools.env(domain, tmp_path / "ros")
+    names = ("sim_node", "policy_pi_star", "policy_pi1_rbinit", "policy_pi2_rbinit",
+             "planner_node")
+    try:
+        assert launch.wait_for(r"activate:=false: the managed nodes wait unconfigured", 90.0), (
+            launch.text[-4000:])
+        for name in names:
+            assert f"ros2 lifecycle set /{name} configure" in launch.text, launch.text[-4000:]
+            got = ros2_retrying(tools, env, "lifecycle", "get", "--no-daemon", "--spin-time",
+                                LOOKUP_S, f"/{name}", until=r"\[\d\]", tries=10)
+            assert got.stdout == "unconfigured [1]\n", (name, got.stdout + got.stderr)
+        assert "graph up" not in launch.text and "episode 0" not in launch.text
+    finally:
+        code = launch.interrupt()
+    assert code == 0, launch.text[-4000:]
+    assert not launch.leftovers(), launch.leftovers()
 
 
 def test_launch_ctrl_c_during_start_up_leaves_nothing(tools: Tools, tmp_path: Path) -> None:
@@ -712,11 +858,16 @@ def test_launch_refuses_a_bad_argument(tools: Tools, tmp_path: Path) -> None:
     assert code != 0 and "launch argument episodes:='two': expected an integer" in launch.text, (
         code, launch.text[-3000:])
     assert not launch.leftovers()
-    # A value only the node can judge: the sim exits 2 naming it, launch stops the rest, exits 1.
+    # A value only the node can judge: the sim (started unconfigured) fails its configure with
+    # an ERROR naming it, stack_summary's bring-up fails and exits 1, launch stops the rest and
+    # exits 1.
     launch = _launch(tools, DOMAINS["launch_bad"], tmp_path / "mode", "mode:=bogus")
     code = launch.wait(90.0)
     text = launch.text
     assert code == 1, text[-4000:]
-    assert "sim_node: parameter 'mode' = 'bogus': must be one of lockstep, realtime" in text, text
-    assert "sim_node-1 exited with code 2: stopping the stack" in text, text[-4000:]
+    assert ("configure failed: parameter 'mode' = 'bogus': must be one of lockstep, realtime"
+            in text), text
+    assert "stack_summary: /sim_node: configure failed; the node is unconfigured" in text, text
+    assert re.search(r"stack_summary-\d+ exited with code 1: stopping the stack", text), (
+        text[-4000:])
     assert not launch.leftovers()

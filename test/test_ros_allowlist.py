@@ -21,7 +21,7 @@ from diagnostic_msgs.msg import DiagnosticStatus
 
 from contingency_ros.bag.replay import message_class
 from contingency_ros.ros import qos, topics
-from contingency_ros.ros.testing import NodeSet, Probe, write_checkpoints
+from contingency_testing.stack import NodeSet, Probe, write_checkpoints
 
 DOMAIN = 151
 LISTED = ["pi_star:optimal", "pi1:contingency", "impostor:other"]

@@ -34,9 +34,9 @@ from contingency_ros.ros.convert import (
     description_msg,
     weights_msg,
 )
-from contingency_ros.ros.testing import NodeSet, Probe, write_checkpoints
 from contingency_ros.ros.topics import Label
 from contingency_ros.scenario import load_scenario
+from contingency_testing.stack import NodeSet, Probe, write_checkpoints
 
 DOMAIN = 131
 SC = load_scenario()

@@ -1,6 +1,6 @@
 """No silent failures: an exception caught in a callback is counted per callback and published
 as an ERROR ``<node>: callback_exception`` diagnostic naming it, apart from the WARN problems
-of expected bad input; the system tests' fixture (``contingency_ros.ros.testing.
+of expected bad input; the system tests' fixture (``contingency_testing.stack.
 unexpected_exceptions``, used by test/conftest.py) sees it. In one process, on a private domain:
 a node with guarded callbacks, and a Probe listening to /diagnostics."""
 
@@ -23,7 +23,7 @@ from contingency_ros.ros import qos, topics
 from contingency_ros.ros.diagnostics import CALLBACK_EXCEPTION, Diagnostics
 from contingency_ros.ros.processes import node_environment
 from contingency_ros.ros.runtime import guarded, report_exception
-from contingency_ros.ros.testing import Probe, unexpected_exceptions
+from contingency_testing.stack import Probe, unexpected_exceptions
 
 DOMAIN = 152
 TOPIC = "/failures_test/input"
@@ -116,7 +116,7 @@ def test_guard_keeps_the_callback_signature(probe: Probe) -> None:
 
 
 def test_stack_summary_exits_1_on_a_reported_exception(probe: Probe, tmp_path: Path) -> None:
-    """The launch file's observer (scripts/nodes/stack_summary) fails the run, as
+    """The launch file's observer (stack_summary) fails the run, as
     contingency-stack does, when a node reported an unexpected exception: after printing the
     summary with its count, it exits 1 (and `ros2 launch` then exits 1 too)."""
     script = Path(__file__).resolve().parents[1] / "scripts" / "nodes" / "stack_summary"

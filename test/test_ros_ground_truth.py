@@ -28,15 +28,15 @@ from contingency_msgs.msg import GroundTruth, TargetTruth
 from contingency_ros.cli.stack import recorder_available
 from contingency_ros.ros import qos, topics
 from contingency_ros.ros.paths import SOURCE_ROOT
-from contingency_ros.ros.testing import NodeSet, Probe, write_checkpoints
 from contingency_ros.scenario import load_scenario
+from contingency_testing.stack import NodeSet, Probe, write_checkpoints
 
 DOMAINS = {"truth": 161, "garbage": 162, "none": 163}
 EPISODES = 8
 SEED = 13
 CONFIG = SOURCE_ROOT / "config" / "stack.yaml"
 POLICIES = (("policy_pi_star", "pi_star", "optimal", "pi_star"),
-            ("policy_pi1", "pi1", "contingency", "pi1_rbinit"))
+            ("policy_pi1_rbinit", "pi1_rbinit", "contingency", "pi1_rbinit"))
 FLOOD_PERIOD_S = 0.002
 # What a decision is: everything the planner decided and why, but not how long it took, nor
 # what depends on arrival order (whether the policy node's answer beat the deadline, whether
@@ -222,4 +222,4 @@ def test_decisions_are_identical_with_truth_garbage_or_nothing(runs: dict[str, R
     # Not a degenerate run: the belief moved and both policies were chosen.
     beliefs = {x for d in truth.decisions.values() for x in d["belief"]}
     assert len(beliefs) > 2
-    assert {d["chosen"] for d in truth.decisions.values()} == {"pi_star", "pi1"}
+    assert {d["chosen"] for d in truth.decisions.values()} == {"pi_star", "pi1_rbinit"}

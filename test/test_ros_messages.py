@@ -50,11 +50,11 @@ from contingency_ros.ros.convert import (
     weights_msg,
 )
 from contingency_ros.ros.processes import ros_value
-from contingency_ros.ros.testing import write_checkpoints
 from contingency_ros.ros.topics import Label, LabelError
 from contingency_ros.scenario import load_scenario
 from contingency_ros.scripted import SafeFallbackPolicy
 from contingency_ros.simulator import SimState, Simulator
+from contingency_testing.stack import write_checkpoints
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -68,6 +68,9 @@ def test_labels_and_policy_topics() -> None:
             Label.parse(bad)
     assert topics.policy_topic("pi1", "action") == "/policy/pi1/action"
     assert topics.parse_policy_topic("/policy/pi_star/description") == ("pi_star", "description")
+    for name in ("pi1_rbinit", "pi2_rbinit"):     # the default stack's contingency policies
+        assert topics.valid_policy_name(name)
+        assert topics.parse_policy_topic(topics.policy_topic(name, "action")) == (name, "action")
     assert topics.parse_policy_topic("/policy/a/b/description") is None
     assert topics.parse_policy_topic("/sim/scene") is None
     with pytest.raises(ValueError):
@@ -226,8 +229,10 @@ def test_decision_policies_and_description_round_trip() -> None:
         "served_action": None, "belief": [0.5, 0.875], "target_ids": [0, 3],
         "configurations": 4, "enumerated": True, "rollout_decisions": 20,
         "compute_time_ms": 1.5, "act_ms": 2.0, "latency_ms": 2.5,
-        "observation_consistent": None, "reason": "no action from pi1 within 50 ms"}
+        "observation_consistent": None, "reason": "no action from pi1 within 50 ms",
+        "model_error": True, "model_error_score": 2.5}
     msg = decision_msg(payload, 2_500_000_000, 0.5)
+    assert msg.model_error and msg.model_error_score == 2.5
     assert msg.header.frame_id == "e3/d7" and msg.served_action == -1
     assert [p.clear_time_s for p in msg.policies] == [3.25, 4.5]
     assert [(t.id, t.p_aggressive) for t in msg.targets] == [(0, 0.5), (3, 0.875)]
@@ -359,10 +364,10 @@ def test_stack_yaml_names_only_declared_parameters(tmp_path: Path) -> None:
 
     config = read_config(REPO / "config" / "stack.yaml")
     specs = stack_nodes(config, record=False)
-    assert [s.name for s in specs] == ["sim_node", "policy_pi_star", "policy_pi1",
-                                       "planner_node"]
+    assert [s.name for s in specs] == ["sim_node", "policy_pi_star", "policy_pi1_rbinit",
+                                       "policy_pi2_rbinit", "planner_node"]
     assert [s.params["policy_name"] for s in specs if s.executable == "policy_node"] == [
-        "pi_star", "pi1"]
+        "pi_star", "pi1_rbinit", "pi2_rbinit"]
     models = write_checkpoints(tmp_path, [("pi_star", "optimal", 0)])
     ctx = rclpy.Context()
     rclpy.init(context=ctx, domain_id=199)
@@ -385,14 +390,39 @@ def test_stack_yaml_names_only_declared_parameters(tmp_path: Path) -> None:
         rclpy.try_shutdown(context=ctx)
 
 
+def test_the_default_stack_is_the_recommended_controller() -> None:
+    """config/stack.yaml runs H-control + init. over pi*, pi1 + init. and pi2 + init. (the
+    offline controller hcontrol_rbinit_pi1_pi2's policies, in its planning order), each policy
+    named after its checkpoint, and the sim waits for all three; config/paper_pair.yaml is the
+    same file without pi2_rbinit."""
+    from contingency_ros.evaluation import HCONTROL_POLICIES
+
+    stack = read_config(REPO / "config" / "stack.yaml")
+    checkpoints = [Path(p["checkpoint"]).name for p in stack.values() if "checkpoint" in p]
+    assert checkpoints == list(HCONTROL_POLICIES["hcontrol_rbinit_pi1_pi2"])
+    assert stack["planner_node"]["policies"] == ["pi_star:optimal", "pi1_rbinit:contingency",
+                                                 "pi2_rbinit:contingency"]
+    # Each policy is named after the checkpoint it serves (models/pi1_rbinit: pi1_rbinit).
+    assert [p["policy_name"] for p in stack.values() if "checkpoint" in p] == checkpoints
+    assert [k for k, p in stack.items() if "checkpoint" in p] == [
+        f"policy_{name}" for name in checkpoints]
+    assert stack["sim_node"]["min_usable_policies"] == 3
+    pair = read_config(REPO / "config" / "paper_pair.yaml")
+    assert [Path(p["checkpoint"]).name for p in pair.values() if "checkpoint" in p] == list(
+        HCONTROL_POLICIES["hcontrol_rbinit"])
+    expected = {k: dict(v) for k, v in stack.items() if k != "policy_pi2_rbinit"}
+    expected["planner_node"]["policies"] = ["pi_star:optimal", "pi1_rbinit:contingency"]
+    expected["sim_node"]["min_usable_policies"] = 2
+    assert pair == expected
+
+
 def test_node_scripts_and_launch_file_are_installable() -> None:
-    for exe, package in (("sim_node", "sim_node"), ("policy_node", "policy_nodes"),
-                         ("planner_node", "planner_node")):
+    for exe in ("sim_node", "policy_node", "planner_node"):
         path = REPO / "scripts" / "nodes" / exe
         text = path.read_text()
         assert text.startswith("#!/usr/bin/env python3\n")
         assert os.stat(path).st_mode & stat.S_IXUSR
-        assert f"from {package}.main import main" in text
+        assert '"' + exe + '": "' in text       # its entry in the launcher's ENTRY_POINTS
         compile(text, str(path), "exec")
     launch = (REPO / "launch" / "contingency.launch.py").read_text()
     tree = ast.parse(launch)

@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from contingency_ros.ros.processes import NodeProcess
-from contingency_ros.ros.testing import NodeSet, Probe, wait_exit, write_checkpoints
+from contingency_testing.stack import NodeSet, Probe, wait_exit, write_checkpoints
 
 DOMAIN = 141
 

@@ -39,7 +39,7 @@ def test_autostart_waits_for_a_planner_with_usable_policies_observing() -> None:
     assert "a planner" in g.waiting_for
     assert not g.poll(0.1, snap(usable=None, observing=()))
     assert topics.PLANNER_POLICIES in g.waiting_for
-    assert not g.poll(0.2, snap(usable=(), observing=()))     # the issue: no usable policy yet
+    assert not g.poll(0.2, snap(usable=(), observing=()))     # no usable policy yet
     assert "1 usable policies (the planner lists 0: none)" in g.waiting_for
     assert not g.poll(0.3, snap(usable=("pi_star",), observing=()))
     assert "pi_star" in g.waiting_for and topics.OBSERVATION in g.waiting_for

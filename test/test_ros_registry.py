@@ -93,8 +93,8 @@ def test_description_and_weights_make_it_usable() -> None:
 
 def test_sigkill_then_restart_with_other_weights_is_never_usable_with_the_old(
         rec: PolicyRecord) -> None:
-    """The issue's sequence: the new process's liveliness and actions arrive before its latched
-    description and weights. The old mirror must not drive meanwhile."""
+    """A restart's order of events: the new process's liveliness and actions arrive before its
+    latched description and weights. The old mirror must not drive meanwhile."""
     rec.on_liveliness(0, 1, -1)                         # SIGKILL: the lease runs out
     assert rec.state(1.0) == NOT_ALIVE
     rec.on_liveliness(1, 1, 1)                          # the new process's publisher

@@ -2,9 +2,9 @@
 may use the dead process's weights (real processes over DDS, lockstep: hundreds of decisions a
 second, so that a window of a few tens of milliseconds holds many of them).
 
-The planner used to treat the restarted policy as usable, with the old weights, from the new
-process's first liveliness assertion until its latched description arrived (145 ms, 21
-decisions in the report), and commanded the old weights' action. Here the stack drives with one
+The window checked is the one between the new process's first liveliness assertion and the
+arrival of its latched description (about 145 ms, some 21 decisions): the restarted policy must
+not be usable there, since the planner still mirrors the old weights. The stack drives with one
 policy only, so that it is chosen whenever it is usable: each decision's ``action`` is then the
 mirror's, and the test recomputes what the old and the new weights would have chosen on that
 decision's observation. (``test_ros_swap.py`` swaps policies in a realtime stack.)
@@ -29,9 +29,9 @@ from std_msgs.msg import Float32MultiArray
 from contingency_ros.checkpoint import load_policy
 from contingency_ros.ros import topics
 from contingency_ros.ros.convert import parse_observation
-from contingency_ros.ros.testing import NodeSet, Probe, write_checkpoints
 from contingency_ros.ros.topics import Label
 from contingency_ros.scenario import load_scenario
+from contingency_testing.stack import NodeSet, Probe, write_checkpoints
 
 DOMAIN = 194
 AFTER_S = 2.0       # decisions collected once the new weights are in use

@@ -18,15 +18,14 @@ import pytest
 
 from contingency_ros.cli.stack import recorder_available
 from contingency_ros.ros.processes import node_environment
-from contingency_ros.ros.testing import write_checkpoints
+from contingency_testing.stack import stack_checkpoints, write_checkpoints
 
 DOMAINS = {"clean": 101, "sigint": 102, "died": 103, "startup": 104, "record": 105}
 
 
 @pytest.fixture(scope="module")
 def models(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return write_checkpoints(tmp_path_factory.mktemp("models"), [
-        ("pi_star", "optimal", 0), ("pi1_rbinit", "contingency", 1)])
+    return write_checkpoints(tmp_path_factory.mktemp("models"), stack_checkpoints())
 
 
 _RUNS: list[StackRun] = []
@@ -125,7 +124,8 @@ def test_stack_runs_episodes_and_stops_cleanly(tmp_path: Path, models: Path) -> 
     code = run.finish(300.0)
     assert code == 0, run.text
     pids = run.node_pids()
-    assert set(pids) == {"sim_node", "policy_pi_star", "policy_pi1", "planner_node"}
+    assert set(pids) == {"sim_node", "policy_pi_star", "policy_pi1_rbinit", "policy_pi2_rbinit",
+                         "planner_node"}
     assert not _gone(pids)
     episode_lines = [ln for ln in run.lines if ln.startswith("episode ")]
     assert len(episode_lines) == 3, run.text
@@ -139,7 +139,7 @@ def test_stack_runs_episodes_and_stops_cleanly(tmp_path: Path, models: Path) -> 
         # mu reaches the evaluation through /sim/ground_truth (episode events do not carry it).
         assert ep["seed"] == 2 and ep["mu"] is not None and set(ep["mu"]) <= {0, 1}
         assert ep["steps"] == len(ep["chosen"]) >= 1
-        assert set(ep["chosen"]) <= {"pi_star", "pi1"}
+        assert set(ep["chosen"]) <= {"pi_star", "pi1_rbinit", "pi2_rbinit"}
         assert ep["fallback_decisions"] == 0
     wins = [e["score"] for e in report["episodes"] if e["outcome"] == "success"]
     assert report["summary"]["success_rate"] == pytest.approx(len(wins) / 3)
@@ -171,10 +171,14 @@ def test_node_dying_makes_the_stack_fail(tmp_path: Path, models: Path) -> None:
 
 def test_node_refusing_to_start_makes_the_stack_fail(tmp_path: Path, models: Path) -> None:
     run = StackRun(tmp_path, models, DOMAINS["startup"], "--episodes", "2",
-                   "--set", "policy_pi1.checkpoint=/nonexistent/pi1")
+                   "--set", "policy_pi1_rbinit.checkpoint=/nonexistent/pi1_rbinit")
     code = run.finish(200.0)
     assert code == 1, run.text
-    assert re.search(r"policy_pi1 exited unexpectedly with code 2", run.text), run.text
+    # Started with activate_on_start false, the node stays up, unconfigured, and the
+    # launcher's configure fails with its log's reason.
+    assert re.search(r"/policy_pi1_rbinit: configure failed; the node is unconfigured",
+                     run.text), \
+        run.text
     assert "not found" in run.text, run.text
     assert not _gone(run.node_pids()), run.text
 

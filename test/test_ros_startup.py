@@ -1,9 +1,8 @@
 """The sim's start in a stack started the way ``ros2 run`` starts it: every node its own process,
-in any order, with the sim's ``autostart`` on (lockstep). The first decisions used to be
-fallbacks (``no_usable_policy``): the sim started once a planner published /planner/command,
-before the planner had mirrored any policy. Now it starts once the planner lists
-``min_usable_policies`` usable policies; a planner with no policy still starts deliberately,
-by /sim/start.
+in any order, with the sim's ``autostart`` on (lockstep). The sim starts only once the planner
+lists ``min_usable_policies`` usable policies, not as soon as a planner publishes
+/planner/command, so no first decision is a fallback (``no_usable_policy``); a planner with no
+policy still starts deliberately, by /sim/start.
 
 Each test has its own ROS_DOMAIN_ID, localhost discovery and a temporary ROS_LOG_DIR (NodeSet);
 nodes are stopped with SIGINT, then SIGKILL after a deadline.
@@ -15,7 +14,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from contingency_ros.ros import topics
-from contingency_ros.ros.testing import NodeSet, Probe, write_checkpoints
+from contingency_testing.stack import NodeSet, Probe, write_checkpoints
 
 DOMAINS = {"late_policies": 191, "no_policy": 192}
 # How long the test holds the policies back, once the planner is up: the old sim started within

@@ -21,8 +21,8 @@ from pathlib import Path
 import pytest
 
 from contingency_ros.ros.processes import NodeProcess
-from contingency_ros.ros.testing import NodeSet, Probe, write_checkpoints
 from contingency_ros.ros.topics import Label
+from contingency_testing.stack import NodeSet, Probe, write_checkpoints
 
 DOMAIN = 121
 # The DDS participant lease after SIGKILL is 20 s; liveliness must beat it by far. The design

@@ -72,6 +72,12 @@ def test_find_runs_sorts_by_seed_and_explains_what_is_missing(runs_dir: Path,
 ARGS = ["--seeds", "0", "1", "--configs", "3", "--jobs", "1", "--samples", "10"]
 
 
+def untimed(controllers: dict[str, dict[str, object]]) -> dict[str, dict[str, object]]:
+    """The controllers' entries without their decision-time percentiles."""
+    return {c: {k: v for k, v in e.items() if not k.startswith("decision_")}
+            for c, e in controllers.items()}
+
+
 def test_eval_runs_aggregates_the_same_figures_as_each_run_alone(
         runs_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert eval_main([*ARGS, "--runs", str(runs_dir), "--json", str(tmp_path / "r.json")]) == 0
@@ -84,7 +90,8 @@ def test_eval_runs_aggregates_the_same_figures_as_each_run_alone(
         assert eval_main([*ARGS, "--models", str(runs_dir / name),
                           "--json", str(tmp_path / f"{name}.json")]) == 0
         alone = json.loads((tmp_path / f"{name}.json").read_text())
-        assert result["runs"][name]["controllers"] == alone["controllers"]   # same episodes
+        # Same episodes, same figures; decision times are measured anew in every run.
+        assert untimed(result["runs"][name]["controllers"]) == untimed(alone["controllers"])
     for c in ("pi_star", "hcontrol_rbinit"):
         agg = result["aggregate"][c]["success_rate"]
         per_run = [result["runs"][r]["controllers"][c]["success_rate"] for r in result["runs"]]

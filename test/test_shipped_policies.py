@@ -10,20 +10,26 @@ from pathlib import Path
 
 import pytest
 
-from contingency_ros.evaluation import HCONTROL_POLICIES, SECOND, TWO, EvalSpec, evaluate
+from contingency_ros.evaluation import (
+    HCONTROL_POLICIES,
+    HCONTROL_RBINIT_PI2,
+    PI2_RBINIT,
+    EvalSpec,
+    evaluate,
+)
 from contingency_ros.scenario import Scenario
 
 MODELS = Path(__file__).resolve().parent.parent / "models"
 SEED = 7                    # an evaluation seed used nowhere else
 EPISODES = 100
 FLOOR = 0.97                # H-control's success; the target over 800 episodes is 0.99
-HCONTROLS = (TWO, "hcontrol_rbinit")
+HCONTROLS = (HCONTROL_RBINIT_PI2, "hcontrol_rbinit")
 
 
 @pytest.fixture(scope="module")
 def table(scenario: Scenario) -> dict[str, dict[str, float]]:
     spec = EvalSpec(scenario, MODELS, (SEED,), EPISODES,
-                    ("pi_star", "pi1_rbinit", SECOND, *HCONTROLS))
+                    ("pi_star", "pi1_rbinit", PI2_RBINIT, *HCONTROLS))
     return dict(evaluate(spec, jobs=1)["controllers"])
 
 

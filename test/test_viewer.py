@@ -1,5 +1,5 @@
 """viewer_node: the stack served over the Foxglove WebSocket protocol, checked with a client
-written to the published protocol (``contingency_ros.ros.ws_client``, on the ``websockets``
+written to the published protocol (``contingency_testing.ws_client``, on the ``websockets``
 package), not with foxglove-sdk: connect, list the advertised channels, subscribe, decode each
 message with the schema its channel advertised (CDR by ``mcap_ros2`` from the ``ros2msg`` text;
 JSON for /view/belief)."""
@@ -35,6 +35,8 @@ needs_view = pytest.mark.skipif(bool(_MISSING), reason=_SKIP_REASON)
 DOMAINS = {"stack": 150, "alone": 153}
 FORWARDED = {
     "/sim/markers": "visualization_msgs/msg/MarkerArray",
+    "/tf": "tf2_msgs/msg/TFMessage",
+    "/tf_static": "tf2_msgs/msg/TFMessage",
     "/sim/ego_odom": "nav_msgs/msg/Odometry",
     "/planner/decision": "contingency_msgs/msg/PlannerDecision",
     "/sim/episode": "contingency_msgs/msg/EpisodeEvent",
@@ -156,7 +158,7 @@ def _stop(proc: subprocess.Popen[str], timeout_s: float = 30.0) -> int:
 
 def _connect(port: int, proc: subprocess.Popen[str], lines: list[str],
              timeout_s: float) -> Any:
-    from contingency_ros.ros.ws_client import FoxgloveClient
+    from contingency_testing.ws_client import FoxgloveClient
 
     end = time.monotonic() + timeout_s
     while True:
@@ -170,7 +172,7 @@ def _connect(port: int, proc: subprocess.Popen[str], lines: list[str],
 
 
 def _decoders(channels: dict[str, Any]) -> dict[int, Any]:
-    from contingency_ros.ros.ws_client import cdr_decoder
+    from contingency_testing.ws_client import cdr_decoder
 
     return {ch.id: (cdr_decoder(ch) if ch.encoding == "cdr" else json.loads)
             for ch in channels.values()}
@@ -182,10 +184,9 @@ def test_stack_in_foxglove(tmp_path: Path) -> None:
     with its ros2msg schema, messages that decode with it, a belief per decision that equals
     the decision's, and the viewer's own status reporting the client."""
     from contingency_ros.bag.msgdefs import MessageDefinitions
-    from contingency_ros.ros.testing import write_checkpoints
+    from contingency_testing.stack import stack_checkpoints, write_checkpoints
 
-    models = write_checkpoints(tmp_path / "models", [("pi_star", "optimal", 0),
-                                                     ("pi1_rbinit", "contingency", 1)])
+    models = write_checkpoints(tmp_path / "models", stack_checkpoints())
     port = free_port()
     proc, lines = _start([
         sys.executable, "-m", "contingency_ros.cli.stack", "--models", str(models),
@@ -211,8 +212,8 @@ def test_stack_in_foxglove(tmp_path: Path) -> None:
         decode = _decoders(channels)
         client.subscribe([channels[t] for t in (*FORWARDED, BELIEF_TOPIC)])
         got: dict[str, list[tuple[int, Any]]] = {}
-        wanted = {"/sim/markers": 3, "/sim/ego_odom": 10, "/planner/decision": 10,
-                  "/sim/episode": 1, BELIEF_TOPIC: 10}
+        wanted = {"/sim/markers": 3, "/tf": 10, "/tf_static": 1, "/sim/ego_odom": 10,
+                  "/planner/decision": 10, "/sim/episode": 1, BELIEF_TOPIC: 10}
 
         def viewer_status() -> dict[str, str] | None:
             for _, arr in reversed(got.get("/diagnostics", [])):
@@ -249,7 +250,25 @@ def test_stack_in_foxglove(tmp_path: Path) -> None:
                for o in odom)
     markers = [m for _, m in got["/sim/markers"]]
     assert all(len(a.markers) > 0 for a in markers)
-    assert {mk.header.frame_id for a in markers for mk in a.markers} == {"map"}
+    # The road in map, each box in its vehicle's frame, which /tf of the same stamp places.
+    def stamp_ns(t: Any) -> int:
+        return int(t.sec) * 1_000_000_000 + int(t.nanosec)
+
+    tf = {}
+    for _, msg in got["/tf"]:
+        assert {t.header.frame_id for t in msg.transforms} == {"map"}
+        tf[stamp_ns(msg.transforms[0].header.stamp)] = {t.child_frame_id for t in msg.transforms}
+    placed = 0
+    for a in markers:
+        frames = {mk.header.frame_id for mk in a.markers}
+        assert "map" in frames and "ego" in frames, frames
+        stamp = stamp_ns(a.markers[0].header.stamp)
+        if stamp in tf:
+            placed += 1
+            assert frames - {"map"} <= tf[stamp], (frames, tf[stamp])
+    assert placed >= 1, (len(markers), sorted(tf)[:5])
+    assert {t.child_frame_id for _, m in got["/tf_static"] for t in m.transforms} == {
+        "conflict_point"}
     events = [m for _, m in got["/sim/episode"]]
     assert {e.event for e in events} <= {"start", "end"} and events[0].mode == "realtime"
 
@@ -265,8 +284,9 @@ def test_stack_in_foxglove(tmp_path: Path) -> None:
         assert all(0.0 <= p <= 1.0 for p in b["p_aggressive"])
         assert b["collision_rate"] == pytest.approx({p.name: p.collision_rate
                                                      for p in d.policies})
-        assert set(b["collision_rate"]) <= {"pi_star", "pi1"}
-        assert b["chosen"] == d.chosen and d.chosen in ("pi_star", "pi1", "fallback")
+        assert set(b["collision_rate"]) <= {"pi_star", "pi1_rbinit", "pi2_rbinit"}
+        assert b["chosen"] == d.chosen and d.chosen in ("pi_star", "pi1_rbinit", "pi2_rbinit",
+                                                        "fallback")
         assert all(0.0 <= r <= 1.0 for r in b["collision_rate"].values())
     status = viewer_status()
     assert status is not None and int(status["port"]) == port and int(status["clients"]) >= 1

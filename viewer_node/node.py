@@ -1,10 +1,11 @@
 """viewer_node: the stack served live to Foxglove over the Foxglove WebSocket protocol.
 
-It subscribes raw (serialized bytes, never decoded) to /sim/markers, /sim/ego_odom,
-/planner/decision, /sim/episode and /diagnostics and forwards each message's CDR bytes on a
-Foxglove channel of the same topic, encoding ``cdr``, whose schema is the type's ``ros2msg``
-text as rosbag2 stores it (``contingency_ros.bag.msgdefs``): Foxglove decodes them as it does
-a bag. From each /planner/decision it also derives one JSON message on /view/belief
+It subscribes raw (serialized bytes, never decoded) to /sim/markers, /tf, /tf_static,
+/sim/ego_odom, /planner/decision, /sim/episode and /diagnostics and forwards each message's CDR
+bytes on a Foxglove channel of the same topic, encoding ``cdr``, whose schema is the type's
+``ros2msg`` text as rosbag2 stores it (``contingency_ros.bag.msgdefs``): Foxglove decodes them
+as it does a bag, and its 3D panel places each marker by the frames of /tf and /tf_static.
+From each /planner/decision it also derives one JSON message on /view/belief
 (``viewer_node.belief``): the belief p(aggressive) of each track and each policy's estimated
 collision rate, for the Plot panel. That decode is skipped while no client subscribes to it.
 
@@ -43,6 +44,8 @@ DEFAULT_PORT = 8765
 # the latched episode events reach a client that connects mid-run).
 FORWARDED = {
     topics.MARKERS: qos.MARKERS,
+    topics.TF: qos.TF,                  # the markers' frames: Foxglove's 3D panel places
+    topics.TF_STATIC: qos.TF_STATIC,    # each vehicle's box by them
     topics.EGO_ODOM: qos.STATE,
     topics.DECISION: qos.DECISION,
     topics.EPISODE: qos.EPISODE,

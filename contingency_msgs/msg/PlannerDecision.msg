@@ -28,3 +28,5 @@ float64 latency_ms                 # wall time from the scene's arrival to the c
 bool observation_checked           # whether the observation on the wire had arrived to be compared
 bool observation_consistent        # (if checked) it equals the one the scene implies
 float64 fallback_collision_rate    # the fallback's estimated collision rate (fallback only; NaN otherwise)
+bool model_error                   # some target's readings leave the planner's model (planned for conservatively: docs/planner.md)
+float64 model_error_score          # the largest target's model-error score (> 0: flagged)

@@ -9,6 +9,10 @@ that is cut or garbled; ``FileInfo.problem`` then says what is wrong, in one lin
 A chunk whose bytes were changed (it does not decompress, fails its CRC, or its records do not
 parse) raises ``DamagedBagError`` naming the file and the chunk's offset; when the caller allows
 it (``allow_truncated``), it is skipped instead, and a ``ReadReport`` says what was left out.
+What a damaged chunk loses is every message it held, whatever topics were asked for, counted by
+the message index records the writer put after it (``chunk_loss``): ``echo``, ``summary``,
+``info`` and ``recover`` all say that number. ``check_chunks`` decodes and CRC-checks every
+chunk of a file.
 """
 
 from __future__ import annotations
@@ -16,9 +20,10 @@ from __future__ import annotations
 import heapq
 import io
 import os
+import re
 import struct
 import zlib
-from collections.abc import Iterable, Iterator
+from collections.abc import Collection, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -49,6 +54,8 @@ from .qos import QosProfile, parse_qos_yaml
 
 MAGIC = b"\x89MCAP0\r\n"
 RECORD_HEADER = struct.Struct("<BQ")
+# Where a scan may resume after a garbled record header: a chunk or the data end record.
+_RESYNC_OPCODES = re.compile(b"[%c%c]" % (Opcode.CHUNK, Opcode.DATA_END))
 _KNOWN_OPCODES = {int(op) for op in Opcode}
 
 
@@ -125,13 +132,55 @@ class RawMessage:
 @dataclass(frozen=True)
 class DamagedChunk:
     """A chunk that does not decode: where its record starts and how long it is (bytes), why,
-    and how many of the messages asked for it held (from the file's message index; None when
-    the file has no readable index)."""
+    and how many messages of each channel id it held, by the message index records after it
+    (``index``; None when they cannot be read: a file cut after the chunk, or garbled ones)."""
 
     offset: int
     length: int
     reason: str
-    messages: int | None = None
+    index: Mapping[int, int] | None = None
+
+    @property
+    def messages(self) -> int | None:
+        """Every message the chunk held (all channels); None when its index is not readable."""
+        return None if self.index is None else sum(self.index.values())
+
+    def text(self) -> str:
+        """``damaged chunk at byte 4285 (630 bytes, 8 messages): CRCValidationError: ...``"""
+        held = "" if self.messages is None else f", {self.messages} messages"
+        return f"damaged chunk at byte {self.offset} ({self.length} bytes{held}): {self.reason}"
+
+
+def chunk_loss(damaged: Sequence[DamagedChunk], topic_of: Mapping[int, str] | None = None,
+               topics: Collection[str] | None = None) -> tuple[int | None, int | None]:
+    """What damaged chunks lose: (every message they held, those of them on ``topics``), by
+    their message index records; ``topic_of`` maps channel ids to topics. Either number is
+    None when a chunk's index is not readable; the second also when ``topics`` is None.
+
+    The first number does not depend on the topics a command reads: the chunk is lost whole,
+    so ``echo --topic T`` and ``summary`` report the same count for the same chunk."""
+    if any(d.index is None for d in damaged):
+        return None, None
+    total = sum(d.messages or 0 for d in damaged)
+    if topics is None:
+        return total, None
+    names = topic_of or {}
+    wanted = set(topics)
+    asked = sum(n for d in damaged for cid, n in (d.index or {}).items()
+                if names.get(cid) in wanted)
+    return total, asked
+
+
+def damage_text(damaged: Sequence[DamagedChunk]) -> str:
+    """One damaged chunk's ``text()``, or ``3 damaged chunks (N messages): at byte ...; ...``
+    (the first five)."""
+    if len(damaged) == 1:
+        return damaged[0].text()
+    total, _ = chunk_loss(damaged)
+    held = "" if total is None else f" ({total} messages)"
+    where = "; ".join(f"at byte {d.offset} ({d.length} bytes): {d.reason}" for d in damaged[:5])
+    more = f"; and {len(damaged) - 5} more" if len(damaged) > 5 else ""
+    return f"{len(damaged)} damaged chunks{held}: {where}{more}"
 
 
 @dataclass
@@ -144,14 +193,24 @@ class ReadReport:
     damaged: list[DamagedChunk] = field(default_factory=list)
     problem: str | None = None          # the unreadable rest of an unfinished file
     partial_messages: int = 0           # of ``messages``: decoded from the chunk it is cut in
+    topics: set[str] | None = None      # the topics read (None: all)
+    topic_of: dict[int, str] = field(default_factory=dict)     # channel id -> topic
+
+    def lost(self) -> tuple[int | None, int | None]:
+        """``chunk_loss`` of the skipped chunks: (all their messages, those of the topics
+        read)."""
+        return chunk_loss(self.damaged, self.topic_of, self.topics)
 
     def warnings(self) -> list[str]:
         """One line per thing left out; none for a file read whole."""
         out = []
         if self.damaged:
-            known = [d.messages for d in self.damaged if d.messages is not None]
-            lost = (f"{sum(known)} message(s) in it not read" if len(known) == len(self.damaged)
-                    else "the messages in it not read")
+            total, asked = self.lost()
+            lost = ("the messages in it not read" if total is None
+                    else f"{total} message(s) in it not read")
+            if (asked is not None and self.topics is not None
+                    and set(self.topic_of.values()) - self.topics):
+                lost += f" ({asked} of them on {', '.join(sorted(self.topics))})"
             where = "; ".join(f"at byte {d.offset}, {d.length} bytes: {d.reason}"
                               for d in self.damaged[:5])
             more = f"; and {len(self.damaged) - 5} more" if len(self.damaged) > 5 else ""
@@ -234,9 +293,12 @@ class Scanner:
     complete file and one line about the damage otherwise. With ``skip_damaged``, a whole
     chunk record that does not decode is skipped (listed in ``damaged``) and the scan goes on
     after it (its length is in its record header), and the whole records at the start of a
-    chunk the file is cut inside are returned too (``partial_messages``: how many messages)."""
+    chunk the file is cut inside are returned too (``partial_messages``: how many messages;
+    ``read_cut_chunk=False`` leaves them out). A skipped chunk's ``DamagedChunk`` is complete
+    (its message counts read from the index records after it) once ``records()`` is exhausted."""
 
-    def __init__(self, path: str | Path, skip_damaged: bool = False) -> None:
+    def __init__(self, path: str | Path, skip_damaged: bool = False,
+                 read_cut_chunk: bool | None = None) -> None:
         self.path = Path(path)
         self.size = check_magic(self.path)
         self.skip_damaged = skip_damaged
@@ -248,12 +310,26 @@ class Scanner:
         self.footer_found = False
         self.problem: str | None = None
         self.cut_record: str | None = None
+        self.read_cut_chunk = skip_damaged if read_cut_chunk is None else read_cut_chunk
+        # the damaged chunk just skipped, while its message index records are read
+        self._pending: tuple[int, int, str, dict[int, int]] | None = None
+        self._pending_index_ok = True
+
+    def _close_pending(self) -> None:
+        if self._pending is not None:
+            offset, length, reason, counts = self._pending
+            index = counts if counts and self._pending_index_ok else None
+            self.damaged.append(DamagedChunk(offset, length, reason, index))
+            self._pending = None
 
     def records(self) -> Iterator[McapRecord]:
         with open(self.path, "rb") as f:
             f.seek(len(MAGIC))
-            pos = len(MAGIC)
+            pos = record_start = len(MAGIC)
             while True:
+                # A resync searches from inside the record before: its length may be the
+                # garbled one.
+                previous_start, record_start = record_start, pos
                 head = f.read(RECORD_HEADER.size)
                 if not head:
                     break
@@ -262,29 +338,117 @@ class Scanner:
                     break
                 opcode, length = RECORD_HEADER.unpack(head)
                 name = Opcode(opcode).name if opcode in _KNOWN_OPCODES else f"opcode {opcode}"
-                if opcode not in _KNOWN_OPCODES and opcode < 0x80:
+                garbled = opcode not in _KNOWN_OPCODES and opcode < 0x80
+                overflows = length > self.size - pos - RECORD_HEADER.size
+                if (garbled or overflows) and self.skip_damaged:
+                    # A garbled record header (a damaged chunk's length, say): the scan goes on
+                    # at the next chunk that decodes, if any.
+                    found = self._resync(f, previous_start + 1)
+                    if found is not None:
+                        skipped = self._pending[0] if self._pending is not None else None
+                        self._pending = None
+                        self._resumed(found, pos, previous_start, skipped,
+                                      f"garbled record header ({name}, {length} bytes) at "
+                                      f"byte {pos}")
+                        f.seek(found)
+                        pos = found
+                        continue
+                    f.seek(pos + RECORD_HEADER.size)
+                if garbled:
                     self.problem = (f"garbled record ({name}) at byte {pos}: not a record an "
                                     "MCAP writer writes")
                     break
-                if length > self.size - pos - RECORD_HEADER.size:
+                if overflows:
                     self.cut_record = f"a {name} record ({length} bytes) at byte {pos}"
-                    if opcode == Opcode.CHUNK and self.skip_damaged:
+                    if opcode != Opcode.MESSAGE_INDEX:
+                        self._close_pending()       # its index records all came before
+                    if opcode == Opcode.CHUNK and self.read_cut_chunk:
                         inner = partial_chunk_records(f.read())
                         self.partial_messages = sum(isinstance(r, Message) for r in inner)
                         yield from inner
                     break
                 body = f.read(length)
                 pos += RECORD_HEADER.size + length
+                if opcode == Opcode.MESSAGE_INDEX and self._pending is not None:
+                    self._count_index(body)
+                    self.readable_bytes = pos
+                    continue
+                at = pos - RECORD_HEADER.size - length
+                skipped = self._pending[0] if self._pending is not None else None
+                self._close_pending()
                 try:
-                    yield from self._parse(opcode, body, pos - RECORD_HEADER.size - length)
+                    yield from self._parse(opcode, body, at)
                 except _GarbledError as exc:
-                    self.problem = str(exc)
-                    break
+                    found = self._resync(f, previous_start + 1) if self.skip_damaged else None
+                    if found is None:
+                        self.problem = str(exc)
+                        break
+                    if skipped is not None:     # the chunk before: its length was wrong
+                        self.damaged.pop()
+                    self._resumed(found, at, previous_start, skipped, str(exc))
+                    f.seek(found)
+                    pos = found
+                    continue
                 self.readable_bytes = pos
                 if opcode == Opcode.FOOTER:
                     self.footer_found = True
                     break
+        if self._pending is not None:       # the file stops in or right after its index
+            self._pending_index_ok = False
+        self._close_pending()
         self._conclude()
+
+    def _resumed(self, found: int, here: int, previous_start: int, skipped: int | None,
+                 reason: str) -> None:
+        """Record the damage that the scan skipped to resume at ``found``: it starts at the
+        chunk skipped just before (``skipped``, already counted), else at the record before
+        ``here`` when ``found`` lies inside it (its length overshot), else at ``here``."""
+        if skipped is None:
+            self.bad_chunks += 1
+            start = previous_start if found < here else here
+        else:
+            start = skipped
+        self.damaged.append(DamagedChunk(start, found - start,
+                                         f"{reason}; the scan resumed at byte {found}"))
+
+    def _resync(self, f: Any, start: int) -> int | None:
+        """The offset, at or after ``start``, of the next chunk record that decodes with a
+        valid CRC (or of the data end record, then the summary), or None. Leaves ``f``
+        anywhere."""
+        f.seek(start)
+        rest = f.read()
+        for hit in _RESYNC_OPCODES.finditer(rest):
+            j = hit.start()
+            if j + RECORD_HEADER.size > len(rest):
+                return None
+            opcode, length = RECORD_HEADER.unpack_from(rest, j)
+            body_at = j + RECORD_HEADER.size
+            if length > len(rest) - body_at:
+                continue
+            body = rest[body_at:body_at + length]
+            if opcode == Opcode.DATA_END:
+                # Four bytes of CRC, then a record header with a known opcode (or the magic).
+                after = rest[body_at + length:body_at + length + 1]
+                if length == 4 and (not after or after[0] in _KNOWN_OPCODES
+                                    or rest[body_at + length:].startswith(MAGIC)):
+                    return start + j
+                continue
+            try:
+                breakup_chunk(Chunk.read(ReadDataStream(io.BytesIO(body))), validate_crc=True)
+            except Exception:
+                continue
+            return start + j
+        return None
+
+    def _count_index(self, body: bytes) -> None:
+        assert self._pending is not None
+        try:
+            index = MessageIndex.read(ReadDataStream(io.BytesIO(body)))
+        except Exception:       # a garbled index record: the count is not known
+            self._pending_index_ok = False
+            return
+        counts = self._pending[3]
+        counts[index.channel_id] = counts.get(index.channel_id, 0) + len(index.records)
 
     def _parse(self, opcode: int, body: bytes, offset: int) -> Iterator[McapRecord]:
         stream = ReadDataStream(io.BytesIO(body))
@@ -296,8 +460,9 @@ class Scanner:
                 except Exception as exc:    # any failure to decode: the chunk is damaged
                     if self.skip_damaged:
                         self.bad_chunks += 1
-                        self.damaged.append(DamagedChunk(offset, RECORD_HEADER.size + len(body),
-                                                         _reason(exc)))
+                        self._pending = (offset, RECORD_HEADER.size + len(body), _reason(exc),
+                                         {})
+                        self._pending_index_ok = True
                         return
                     raise _GarbledError(f"chunk at byte {offset} does not decode "
                                         f"({_reason(exc)})") from None
@@ -484,6 +649,24 @@ def _summary_crc_ok(f: Any, size: int) -> bool:
     return zlib.crc32(f.read(end - summary_start)) == crc
 
 
+def ends_with_footer(path: str | Path) -> bool:
+    """Whether the file ends with a footer record and the closing MCAP magic: its writer
+    finished it, whatever happened to the bytes before."""
+    p = Path(path)
+    try:
+        size = p.stat().st_size
+        if size < len(MAGIC) + _FOOTER.size + len(MAGIC):
+            return False
+        with open(p, "rb") as f:
+            f.seek(size - len(MAGIC) - _FOOTER.size)
+            tail = f.read(_FOOTER.size + len(MAGIC))
+    except OSError:
+        return False
+    opcode, length = RECORD_HEADER.unpack_from(tail)
+    return (tail[-len(MAGIC):] == MAGIC and opcode == Opcode.FOOTER
+            and length == _FOOTER.size - RECORD_HEADER.size)
+
+
 def require_complete(info: FileInfo) -> FileInfo:
     if not info.complete:
         if info.message_count == 0:
@@ -505,14 +688,16 @@ def iter_messages(path: str | Path, topics: Iterable[str] | None = None, *,
     readable messages are returned, in file order. A damaged chunk raises ``DamagedBagError``
     (naming the file and the chunk's offset) once the messages before it are returned, unless
     ``allow_truncated``: then it is skipped. ``report``, if given, is filled as the messages
-    are iterated: how many, which chunks were skipped (and how many messages they held), and
-    why an unfinished file ends early."""
+    are iterated: how many, which chunks were skipped (and how many messages they held, of
+    every topic: ``chunk_loss``), and why an unfinished file ends early."""
     p = Path(path)
     rep = report if report is not None else ReadReport(p)
     info = inspect(p)
     if not info.complete and not allow_truncated:
         require_complete(info)
     wanted = set(topics) if topics is not None else None
+    rep.topics = wanted
+    rep.topic_of.update({cid: c.topic for cid, c in info.channels.items()})
     if wanted is not None:
         missing = wanted - {c.topic for c in info.channels.values()}
         if missing and info.complete:       # (an unfinished file's scan says it at the end)
@@ -561,12 +746,9 @@ def _chunk_messages(path: Path, f: Any, indexes: Iterable[ChunkIndex],
             messages = _read_chunk(f, ci, channels)
         except _GarbledError as exc:
             damage = DamagedChunk(ci.chunk_start_offset, ci.chunk_length, str(exc),
-                                  _indexed_count(f, ci, wanted_ids))
+                                  _index_counts(f, ci))
             if not skip_damaged:
-                held = "" if damage.messages is None else f", {damage.messages} messages"
-                raise DamagedBagError(f"{path}: damaged chunk at byte {damage.offset} "
-                                      f"({damage.length} bytes{held}): {damage.reason}",
-                                      damage.offset) from None
+                raise DamagedBagError(f"{path}: {damage.text()}", damage.offset) from None
             report.damaged.append(damage)
             continue
         for m in messages:
@@ -610,20 +792,19 @@ def _read_chunk(f: Any, ci: ChunkIndex, channels: dict[int, ChannelInfo]) -> lis
     return messages
 
 
-def _indexed_count(f: Any, ci: ChunkIndex, wanted_ids: set[int] | None) -> int | None:
-    """How many messages (of ``wanted_ids``) the chunk held, by its message index records;
-    None when they cannot be read."""
+def _index_counts(f: Any, ci: ChunkIndex) -> dict[int, int] | None:
+    """How many messages of each channel id the chunk held, by the message index records its
+    chunk index points at; None when there are none or they cannot be read."""
     try:
-        n = 0
+        counts: dict[int, int] = {}
         for cid, offset in ci.message_index_offsets.items():
-            if wanted_ids is not None and cid not in wanted_ids:
-                continue
             f.seek(offset)
             opcode, length = RECORD_HEADER.unpack(f.read(RECORD_HEADER.size))
             if opcode != Opcode.MESSAGE_INDEX:
                 return None
-            n += len(MessageIndex.read(ReadDataStream(io.BytesIO(f.read(length)))).records)
-        return n if ci.message_index_offsets else None
+            index = MessageIndex.read(ReadDataStream(io.BytesIO(f.read(length))))
+            counts[cid] = counts.get(cid, 0) + len(index.records)
+        return counts if ci.message_index_offsets else None
     except Exception:
         return None
 
@@ -647,6 +828,7 @@ def _scan_messages(path: Path, wanted: set[str] | None, report: ReadReport,
                 report.partial_messages += 1
             yield RawMessage(ch, rec.log_time, rec.publish_time, rec.sequence, rec.data)
     report.damaged.extend(sc.damaged)
+    report.topic_of.update({cid: c.topic for cid, c in channels.items()})
     if wanted is not None and not wanted & {c.topic for c in channels.values()}:
         have = ", ".join(sorted({c.topic for c in channels.values()})) or "none"
         raise UnknownTopicError(f"{path}: no topic {', '.join(sorted(wanted))} in what is "
@@ -655,6 +837,16 @@ def _scan_messages(path: Path, wanted: set[str] | None, report: ReadReport,
         if not skip_damaged:
             raise DamagedBagError(f"{path}: {sc.problem}", sc.readable_bytes)
         report.problem = sc.problem
+
+
+def check_chunks(path: str | Path) -> ReadReport:
+    """Decode and CRC-check every chunk of a file (as ``iter_messages`` with
+    ``allow_truncated`` reads them); the report lists the damaged ones (``damaged``) and, for
+    an unfinished file, what is not readable (``problem``)."""
+    report = ReadReport(Path(path))
+    for _ in iter_messages(path, log_time_order=False, allow_truncated=True, report=report):
+        pass
+    return report
 
 
 def bag_files(path: str | Path) -> list[Path]:

@@ -6,13 +6,14 @@
   summary PATH                 per episode: seed, true mu, outcome, score, steps, and the
                                decision-by-decision timeline of chosen policy and belief
   plot PATH -o out.png         speeds, approach, belief and the planner's choice over time
-  recover BROKEN OUT           rewrite a file whose writer was killed into a valid one
+  recover BROKEN OUT           rewrite an unfinished or damaged file into a valid one
   replay PATH [--rate X]       republish the messages (with /clock), like `ros2 bag play`
 
 PATH is an .mcap file or a folder of them. A missing, empty, non-MCAP or unfinished file, or
 one with a damaged chunk (it does not decompress or fails its CRC), gives a one-line error
-naming the file (and the chunk's byte offset) and exit status 1 (`info` says what is wrong with
-an unfinished one and how many messages `recover` would get back); a bad command line exits 2.
+naming the file (and the chunk's byte offset) and exit status 1 (`info` checks every chunk's
+CRC, and says what is wrong with an unfinished or damaged file and how many messages `recover`
+would get back); a bad command line exits 2.
 With --allow-truncated, echo, summary and plot read what is readable, skip damaged chunks and
 say on stderr what they left out.
 """
@@ -38,6 +39,8 @@ from ..bag.reader import (
     FileInfo,
     ReadReport,
     bag_files,
+    check_chunks,
+    damage_text,
     inspect,
     iter_messages,
     require_complete,
@@ -75,6 +78,18 @@ def _files(paths: Sequence[str]) -> list[Path]:
 
 
 # ---------------------------------------------------------------------------- subcommands
+def require_intact(info: FileInfo) -> None:
+    """``DamagedBagError`` (one line: where, how long, how many messages, why, and what
+    ``recover`` keeps) when a chunk of the file does not decompress or fails its CRC; the
+    summary at the end of the file can be whole all the same."""
+    report = check_chunks(info.path)
+    if report.damaged:
+        intact = max(0, info.chunk_count - len(report.damaged))
+        raise DamagedBagError(f"{info.path}: {damage_text(report.damaged)}; `{PROG} recover "
+                              f"{info.path} OUT.mcap` keeps the {intact} intact chunk(s) "
+                              f"({report.messages} messages)", report.damaged[0].offset)
+
+
 def cmd_info(args: argparse.Namespace) -> int:
     from ..bag.info import format_info, format_total
 
@@ -84,6 +99,7 @@ def cmd_info(args: argparse.Namespace) -> int:
         try:
             info = inspect(path)
             require_complete(info)
+            require_intact(info)
         except BagError as exc:
             print(f"{PROG}: {exc}", file=sys.stderr)
             code = 1
@@ -266,8 +282,8 @@ def build_parser() -> argparse.ArgumentParser:
                                 "each, named <stem>_e<k>.<suffix>")
         p.set_defaults(func=func)
 
-    p = sub.add_parser("recover", help="rewrite a killed writer's file into a valid one")
-    p.add_argument("broken", help="the unfinished .mcap")
+    p = sub.add_parser("recover", help="rewrite an unfinished or damaged file into a valid one")
+    p.add_argument("broken", help="the unfinished or damaged .mcap")
     p.add_argument("out", help="output .mcap (or a folder for <name>.recovered.mcap)")
     p.add_argument("--force", action="store_true", help="overwrite OUT if it exists")
     p.set_defaults(func=cmd_recover)

@@ -1,14 +1,19 @@
 """contingency-stack: run the whole ROS 2 stack as separate processes and drive N episodes.
 
-Starts sim_node, one policy_node per policy section of the parameter file (by default pi_star
-from models/pi_star as the optimal policy and pi1 from models/pi1_rbinit as the contingency
-policy), planner_node, with --bags and an installed recorder_node the recorder, and with --view
-viewer_node (the stack live in Foxglove, docs/view.md); waits until
-the graph is up (every node subscribed, every policy mirrored by the planner), starts the
-episodes (/sim/start; when recording, the sim holds them until the recorder is subscribed to
-every per-decision topic: its ``wait_for_recorder`` parameter), prints one line per episode and
-a summary, and stops every node (SIGINT, then SIGKILL after a deadline) when done or on Ctrl-C.
-Exits 1 if a node died, 130 on Ctrl-C.
+Starts sim_node, one policy_node per policy section of the parameter file (by default the
+recommended controller: pi_star from models/pi_star as the optimal policy, pi1_rbinit from
+models/pi1_rbinit and pi2_rbinit from models/pi2_rbinit as the contingency policies;
+config/paper_pair.yaml is the paper's pair, pi_star and pi1_rbinit), planner_node, with --bags and
+an installed recorder_node the recorder, and with --view viewer_node (the stack live in Foxglove,
+docs/view.md). sim_node, the policy nodes and planner_node are managed (lifecycle) nodes: they
+start with ``activate_on_start: false`` and the launcher configures and activates them
+(``contingency_ros.ros.lifecycle_manager``: the sim, the policies, the planner); with --no-activate
+it leaves them unconfigured and prints the ``ros2 lifecycle set`` commands that bring them up. It
+then waits until the graph is up (every node subscribed, every policy mirrored by the planner),
+starts the episodes (/sim/start; when recording, the sim holds them until the recorder is
+subscribed to every per-decision topic: its ``wait_for_recorder`` parameter), prints one line per
+episode and a summary, and stops every node (SIGINT, then SIGKILL after a deadline) when done or on
+Ctrl-C. Exits 1 if a node died, 130 on Ctrl-C.
 
 Parameters come from one ROS params file (config/stack.yaml: a ``/**`` section for all nodes and
 one section per node name), the same file launch/contingency.launch.py uses; command-line options
@@ -35,12 +40,16 @@ from typing import TYPE_CHECKING, Any
 
 import yaml
 
+from ..worlds.base import WORLDS
+
 if TYPE_CHECKING:
+    from ..ros.lifecycle_manager import LifecycleManager
     from ..ros.monitor import EpisodeRecord, StackMonitor
     from ..ros.processes import NodeProcess
 
 DEFAULT_CONFIG = "config/stack.yaml"
 DECISION_GRACE_S = 2.0   # wall s an ended episode waits for its last /planner/decision messages
+MANAGED = ("sim_node", "policy_node", "planner_node")   # the lifecycle nodes' executables
 
 
 class StackError(RuntimeError):
@@ -117,6 +126,18 @@ def stack_nodes(config: dict[str, dict[str, Any]], record: bool,
     if view:
         specs.append(NodeSpec("viewer_node", "viewer_node", config.get("viewer_node", {})))
     return specs
+
+
+def managed_nodes(specs: Sequence[NodeSpec]) -> list[str]:
+    """The names of the managed nodes among ``specs``, in the order they are brought up (the
+    sim, the policies, the planner: ``stack_nodes``' order)."""
+    return [spec.name for spec in specs if spec.executable in MANAGED]
+
+
+def lifecycle_commands(names: Sequence[str]) -> list[str]:
+    """The ``ros2 lifecycle set`` commands that bring ``names`` up, in order."""
+    return [f"ros2 lifecycle set /{name} {transition}"
+            for transition in ("configure", "activate") for name in names]
 
 
 def recorder_available() -> bool:
@@ -218,15 +239,21 @@ class Stack:
         n_policies = sum(spec.executable == "policy_node" for spec in self.specs)
         sim_over: dict[str, Any] = {"seed": args.seed, "episodes": args.episodes,
                                     "autostart": False, "min_usable_policies": n_policies}
+        self.managed = managed_nodes(self.specs)
         if self.record:
             sim_over["wait_for_recorder"] = "recorder_node"
         if args.mode:
             sim_over["mode"] = args.mode
+        if args.world:
+            sim_over["world"] = args.world
         self.policy_names: list[str] = []
         self.procs: list[NodeProcess] = []
         log_dir = Path(args.log_dir)
         for spec in self.specs:
             params: dict[str, Any] = dict(overrides.get(spec.name, {}))
+            if spec.executable in MANAGED:
+                # Brought up by ``start`` (or by hand, with --no-activate).
+                params = {"activate_on_start": False, **params}
             if spec.executable == "sim_node":
                 params = {**sim_over, **params}
             elif spec.executable == "planner_node":
@@ -246,7 +273,9 @@ class Stack:
                                                      [config_path], params))
         self.env = processes.node_environment(args.domain_id, log_dir)
         self.monitor: StackMonitor | None = None
+        self.manager: LifecycleManager | None = None
         self.context: Any = None
+        self.bring_up_s: float | None = None      # how long the transitions took
 
     # -------------------------------------------------------------------------- running
     def check_nodes(self) -> None:
@@ -265,11 +294,13 @@ class Stack:
                 p.start(self.env)
 
     def start(self, trigger: bool = True) -> None:
-        """Start the nodes, wait until the graph is up, then (``trigger``) start the episodes."""
+        """Start the nodes, configure and activate the managed ones (unless --no-activate),
+        wait until the graph is up, then (``trigger``) start the episodes."""
         import rclpy
         from rclpy.signals import SignalHandlerOptions
 
         from ..ros import topics
+        from ..ros.lifecycle_manager import LifecycleError, LifecycleManager
         from ..ros.monitor import StackMonitor
 
         self.start_processes()
@@ -278,6 +309,21 @@ class Stack:
                    signal_handler_options=SignalHandlerOptions.NO)
         self.monitor = m = StackMonitor(self.context)
         n_pol = len(self.policy_names)
+        if self.args.activate:
+            self.manager = LifecycleManager(self.context, "contingency_stack_lifecycle")
+            try:
+                self.bring_up_s = self.manager.bring_up(self.managed, self.args.startup_timeout,
+                                                        self.check_nodes)
+                print(f"contingency-stack: {len(self.managed)} managed nodes configured and "
+                      f"activated in {self.bring_up_s:.2f} s", flush=True)
+            except LifecycleError as exc:
+                failed = [p for p in self.procs if f"/{p.name}:" in str(exc)]
+                tail = "".join(f"; last lines of {p.log_path}:\n{p.log_tail()}" for p in failed)
+                raise StackError(f"{exc}{tail or f'; logs in {self.args.log_dir}'}") from None
+        else:
+            print("contingency-stack: --no-activate: the managed nodes wait unconfigured; bring "
+                  "them up with:\n  " + "\n  ".join(lifecycle_commands(self.managed)),
+                  flush=True)
 
         def graph_up() -> bool:
             usable = set(m.usable_policies())
@@ -360,6 +406,8 @@ class Stack:
         from ..ros.processes import stop_processes
 
         codes = stop_processes(self.procs, self.args.stop_timeout)
+        if self.manager is not None:
+            self.manager.close()
         if self.monitor is not None:
             self.monitor.close()
         if self.context is not None:
@@ -385,6 +433,10 @@ def build_parser() -> argparse.ArgumentParser:
                          "reproduces offline H-control; the planner never sees the sim's seed)")
     ap.add_argument("--mode", choices=("lockstep", "realtime"), default=None,
                     help="sim mode (default: the parameter file's, lockstep)")
+    ap.add_argument("--world", choices=WORLDS, default=None,
+                    help="the world sim_node drives in (default: the parameter file's, "
+                         "packaged); sumo: Eclipse SUMO's drivers (pip install "
+                         "'contingency_ros[sumo]')")
     ap.add_argument("--models", default=None,
                     help="directory holding the policies' checkpoints (overrides the directory "
                          "of each policy's checkpoint parameter)")
@@ -407,6 +459,10 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--json", default=None, help="write per-episode results and the summary here")
     ap.add_argument("--startup-timeout", type=float, default=120.0,
                     help="seconds for the graph to come up (default 120)")
+    ap.add_argument("--activate", action=argparse.BooleanOptionalAction, default=True,
+                    help="configure and activate the managed nodes (default); --no-activate: "
+                         "leave them unconfigured, for ros2 lifecycle set (the episodes start "
+                         "once they are active, within --startup-timeout)")
     ap.add_argument("--timeout", type=float, default=0.0,
                     help="give up after this many seconds of episodes (default: never)")
     ap.add_argument("--stop-timeout", type=float, default=10.0,

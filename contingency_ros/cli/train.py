@@ -16,9 +16,12 @@ aggressive (drawn once from the training seed, a stream no training environment 
 learner keeps the weights with the best mean of its own objective: pi*, the score R; a
 contingency learner, R + R_pen against its references' latest buffer samples (pi*'s; for
 pi2_rbinit the nearer of pi*'s and pi1_rbinit's), evaluated only once those have finished
-(before, the reference moves and objectives are not comparable). Mixed traffic, the
-evaluation distribution, is never looked at; nor is any other choice (steps, hyper-parameters)
-made on it. The selected weights ship; the final ones go to <out>/final/; every evaluation is in
+(before, the reference moves and objectives are not comparable). Training and model
+selection never see mixed traffic, the evaluation distribution. Some defaults were chosen on
+mixed-traffic validation seeds 10-13, though: --contingency-steps, --penalty-bins (the cells of
+phi) and the second contingency policy, as were the scenario's cooperative model and the
+planner's margin k (models/README.md lists them). The selected weights ship; the final ones go
+to <out>/final/; every evaluation is in
 <out>/selection.csv. --selection-every 0 (and --paper-literal) keeps the final weights.
 
 --seeds S... trains one independent run per seed into <out>/seed<S>/, each in the layout of

@@ -40,6 +40,7 @@ from contingency_msgs.msg import PolicyDescription as PolicyDescriptionMsg
 
 from ..perception import PerceivedScene, PerceptionError
 from .registry import INSTANCE_PATTERN, valid_instance
+from .tf_frames import FramePose, SceneFrames
 from .topics import EGO_FRAME, MAP_FRAME, Label, LabelError
 
 if TYPE_CHECKING:
@@ -370,6 +371,8 @@ def decision_msg(payload: Mapping[str, Any], stamp_ns: int,
     msg.observation_checked = consistent is not None
     msg.observation_consistent = bool(consistent)
     msg.fallback_collision_rate = _opt_float(payload.get("fallback_collision_rate"))
+    msg.model_error = bool(payload.get("model_error", False))
+    msg.model_error_score = float(payload.get("model_error_score", 0.0))
     return msg
 
 
@@ -399,6 +402,8 @@ def parse_decision(msg: PlannerDecision) -> dict[str, Any]:
         "latency_ms": float(msg.latency_ms),
         "observation_consistent": (bool(msg.observation_consistent)
                                    if msg.observation_checked else None),
+        "model_error": bool(msg.model_error),
+        "model_error_score": float(msg.model_error_score),
     }
     if d["source"] == PlannerDecision.SOURCE_FALLBACK:
         d["fallback_collision_rate"] = float(msg.fallback_collision_rate)
@@ -524,11 +529,16 @@ _PATH_COLOUR = ColorRGBA(r=0.1, g=0.4, b=1.0, a=0.5)
 
 class MarkerBuilder:
     """The scene as markers: ego, targets, road edges and the ego's path. Targets are coloured
-    by where they are (approaching the conflict zone, or past it), never by behaviour."""
+    by where they are (approaching the conflict zone, or past it), never by behaviour.
+
+    The road edges and the path are in ``map``; each box is in its vehicle's own frame
+    (``ego``, ``target_<id>``: ``tf_frames``), centred over the frame's origin, so that a viewer
+    places it by /tf. ``frames`` gives the poses sim_node publishes on /tf."""
 
     def __init__(self, sim: Simulator) -> None:
         sc = sim.scenario
         self.path = sim.path
+        self.frames = SceneFrames(sim)
         self.clear_d_m = sim.table.clear_d_m
         self.length_m = sc.vehicles.length_m
         self.width_m = sc.vehicles.width_m
@@ -550,27 +560,25 @@ class MarkerBuilder:
                             color=_PATH_COLOUR, points=points)
         self._path.scale.x = 0.1
         self._path.pose.orientation.w = 1.0
+        self._road.header.frame_id = self._path.header.frame_id = MAP_FRAME
 
-    def _box(self, ns: str, ident: int, x: float, y: float, yaw: float,
-             colour: ColorRGBA) -> Marker:
+    def _box(self, ns: str, ident: int, frame: FramePose, colour: ColorRGBA) -> Marker:
+        """A vehicle's box in its own frame: 1.5 m tall, standing on the frame's origin."""
         m = Marker(ns=ns, id=ident, type=Marker.CUBE, action=Marker.ADD, color=colour)
-        m.pose.position.x, m.pose.position.y, m.pose.position.z = x, y, 0.75
-        m.pose.orientation.z, m.pose.orientation.w = _yaw_quaternion(yaw)
+        m.header.frame_id = frame.child
+        m.pose.position.z = 0.75
+        m.pose.orientation.w = 1.0
         m.scale.x, m.scale.y, m.scale.z = self.length_m, self.width_m, 1.5
         return m
 
     def message(self, state: SimState, stamp_ns: int) -> MarkerArray:
         stamp = time_msg(stamp_ns)
-        x, y, yaw = self.path.pose(state.ego_s_m[:1])
         markers = [self._road, self._path,
-                   self._box("ego", 0, float(x[0]), float(y[0]), float(yaw[0]), _EGO_COLOUR)]
+                   self._box("ego", 0, self.frames.ego_pose(state), _EGO_COLOUR)]
         d = state.target_d_m[0]
-        tx, ty = self.path.target_centre(d)
-        for i in range(d.size):
+        for i, frame in enumerate(self.frames.target_poses(state)):
             colour = _APPROACHING_COLOUR if d[i] >= self.clear_d_m else _PAST_COLOUR
-            markers.append(self._box("targets", i, float(tx[i]), float(ty[i]), -math.pi / 2.0,
-                                     colour))
+            markers.append(self._box("targets", i, frame, colour))
         for m in markers:
-            m.header.frame_id = MAP_FRAME
             m.header.stamp = stamp
         return MarkerArray(markers=markers)

@@ -1,7 +1,8 @@
 """The recorder's episode routing: which episode's file each recorded message goes to, which
 messages wait for their episode's start, and which episodes came only from the latched history.
-A plain class (no rclpy, no files) that takes the time as an argument: ``recorder_node`` asks it
-where a message goes and does the writing; a unit test drives it with a fake clock.
+A plain class (no rclpy, no files) that takes the time as an argument: the recorder's session
+(``recorder_session.RecorderSession``) asks it where a message goes and does the writing; a
+unit test drives it with given times.
 
 Rules (``/sim/episode`` start and end events split the recording):
 

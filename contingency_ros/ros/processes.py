@@ -3,8 +3,8 @@
 Each node runs as ``sys.executable -m <module> --ros-args ...`` in its own session (so a Ctrl-C
 at the terminal reaches only the launcher, which then stops each node once), with its output in
 ``<log_dir>/<node>.log`` and its ROS log under ``<log_dir>/ros``. Stopping is SIGINT, then
-SIGKILL after a deadline (ROS_NOTES: SIGINT'ed nodes leave the graph in milliseconds; a
-SIGKILLed one lingers 20 s).
+SIGKILL after a deadline (measured with these wheels: SIGINT'ed nodes leave the graph in
+milliseconds; a SIGKILLed one lingers 20 s).
 """
 
 from __future__ import annotations

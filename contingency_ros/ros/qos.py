@@ -32,6 +32,10 @@ STATE = _reliable(10)
 # subscription rclpy's TimeSource makes.
 CLOCK = _reliable(1)
 MARKERS = _reliable(1)
+# tf2's own broadcasters' profiles: /tf reliable volatile [100], /tf_static reliable and
+# transient_local [1] (one message holding every fixed transform).
+TF = _reliable(100)
+TF_STATIC = _reliable(1, latched=True)
 # Episode events: a late joiner (planner, recorder, stack) gets the recent history.
 EPISODE = _reliable(50, latched=True)
 # Policy advertisement: description and weights are latched, one sample each.

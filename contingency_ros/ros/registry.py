@@ -10,7 +10,12 @@ A policy is *usable* when
    actions carry;
 2. it is **alive**: its action publisher asserts liveliness (QoS, AUTOMATIC), or it served a
    valid action of the described instance with the described weights within the lease;
-3. its **mirror** was built from weights whose digest is the confirmed description's.
+3. its **mirror** was built from weights whose digest is the confirmed description's;
+4. its node is **active**: the last lifecycle transition event of the node publishing its
+   description did not leave it outside the active state (state ``inactive`` from the event
+   on; the liveliness lease stays the guard against a node that dies without a transition).
+   A description newer than the one confirmed when it left (a node only advertises once
+   active) makes it active again.
 
 Why (1): a SIGKILLed node stays in the DDS graph for 20 s, so its record (description, weights,
 mirror) stays too, only "not alive". When a new process starts serving the same name, its action
@@ -56,6 +61,7 @@ INSTANCE_PATTERN = r"[A-Za-z0-9_-]{1,64}"
 _INSTANCE = re.compile(rf"^{INSTANCE_PATTERN}$")
 _DIGEST = re.compile(r"^[0-9a-f]{64}$")
 
+INACTIVE = "inactive"
 NO_DESCRIPTION = "no_description"
 NOT_ALIVE = "not_alive"
 REFUSED = "refused"
@@ -76,7 +82,9 @@ class PolicyListError(ValueError):
 
 _DIGEST_PREFIX = re.compile(r"^[0-9a-f]{8,64}$")
 POLICY_ENTRY_FORMAT = "name:role[:sha256prefix]"
-# The stack's two policies (config/stack.yaml mirrors this): pi* and pi1.
+# The planner's own default, for a planner_node started without a params file: pi* and one
+# contingency policy named pi1. config/stack.yaml and config/paper_pair.yaml set their own list
+# (pi_star, pi1_rbinit[, pi2_rbinit]: each policy named after the checkpoint it serves).
 DEFAULT_POLICIES = ("pi_star:optimal", "pi1:contingency")
 
 
@@ -238,6 +246,8 @@ class PolicyRecord:
         self.resync_wanted = False
         self.was_alive = False                   # as last reported (``PolicyRegistry.lost``)
         self.actions: OrderedDict[Any, Any] = OrderedDict()   # the node's served actions
+        self.inactive: str | None = None         # why its node is not active (None: it is)
+        self.inactive_since: PolicyDescription | None = None  # confirmed when it left
 
     # --------------------------------------------------------------------------- state
     @property
@@ -262,6 +272,8 @@ class PolicyRecord:
         return self.alive_count == 0 and now < self.active_until
 
     def state(self, now: float) -> str:
+        if self.inactive is not None:
+            return INACTIVE
         if self.description is None:
             return NO_DESCRIPTION
         if not self.alive(now):
@@ -278,6 +290,8 @@ class PolicyRecord:
     @property
     def reason(self) -> str | None:
         """Why it is not usable, where there is more to say than its state."""
+        if self.inactive is not None:
+            return self.inactive
         if self.disallowed is not None:
             return self.disallowed
         if self.refused is not None:
@@ -298,6 +312,17 @@ class PolicyRecord:
         self.resets += 1
         self.resync_wanted = True
 
+    def on_lifecycle(self, active: bool, why: str) -> bool:
+        """A lifecycle transition event of its node: ``active`` when it entered the active
+        state; ``why`` names the transition. True if that changed whether it is active."""
+        if active == (self.inactive is None):
+            return False
+        if active:
+            self.inactive = self.inactive_since = None
+        else:
+            self.inactive, self.inactive_since = why, self.description or self.stale
+        return True
+
     def take_resync(self) -> bool:
         wanted, self.resync_wanted = self.resync_wanted, False
         return wanted
@@ -316,6 +341,10 @@ class PolicyRecord:
         if previous is None or previous.digest != desc.digest:
             self.refused = None
         self.description, self.stale, self.reset_reason = desc, None, None
+        left = self.inactive_since
+        if self.inactive is not None and left is not None and (
+                (left.instance, left.since_wall_s) != (desc.instance, desc.since_wall_s)):
+            self.inactive = self.inactive_since = None    # advertised since: active again
         self.disallowed = self.expected.mismatch(desc) if self.expected is not None else None
 
     def on_weights(self, weights: bytes, claimed: str | None) -> None:

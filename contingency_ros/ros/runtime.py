@@ -3,8 +3,8 @@ descriptors, and the spin loop.
 
 The loop is ``EventsExecutor.spin_once`` driven by the node's own wake-up time: EventsExecutor
 is several times cheaper than SingleThreadedExecutor, but its ``spin()`` is broken in these
-wheels (ROS_NOTES.md), and each node has wall-clock deadlines (lockstep command timeout, action
-deadline, graph polling) that must not follow sim time.
+wheels, and each node has wall-clock deadlines (lockstep command timeout, action deadline,
+graph polling) that must not follow sim time.
 """
 
 from __future__ import annotations
@@ -45,6 +45,25 @@ def scenario_parameter(path: str) -> Scenario:
         return load_scenario(path or None)
     except ScenarioError as exc:
         raise ParameterError(f"parameter 'scenario': {exc}") from None
+
+
+def world_scenario_parameter(path: str, overrides: Sequence[str], model_path: str,
+                             ) -> Scenario:
+    """The world's scenario of sim_node: its ``world_scenario`` file ('' = the ``scenario``
+    parameter's, the model's) with ``world_overrides`` applied, checked against the model
+    (``evaluation.check_world_matches_model``)."""
+    from ..evaluation import check_world_matches_model
+
+    try:
+        world = load_scenario(path or model_path or None, list(overrides))
+    except ScenarioError as exc:
+        name = "world_overrides" if overrides else "world_scenario"
+        raise ParameterError(f"parameter '{name}': {exc}") from None
+    try:
+        check_world_matches_model(world, scenario_parameter(model_path))
+    except ScenarioError as exc:
+        raise ParameterError(f"parameter 'world_scenario': {exc}") from None
+    return world
 
 
 def describe(text: str, *, read_only: bool = False,

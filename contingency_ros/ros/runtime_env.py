@@ -1,4 +1,4 @@
-"""Environment hygiene for ROS 2 from PyPI wheels (ROS_NOTES.md); no rclpy here, so that it can
+"""Environment hygiene for ROS 2 from PyPI wheels; no rclpy here, so that it can
 run before ``rclpy`` is imported."""
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """The sim's timing rules: which /planner/command it takes for the decision awaiting one, when a
 lockstep decision times out, and the realtime tick (late commands, skipped ticks). Plain classes
-(no rclpy) that take the wall time as an argument: ``sim_node`` feeds them what arrives and
-steps the simulator as they say; a unit test drives them with a fake clock.
+(no rclpy) that take the wall time as an argument: ``sim_session.SimSession`` feeds them what
+arrives and steps the world as they say; a unit test drives them with a fake clock.
 
 - **Commands** (``CommandGate``): a command counts only for the decision awaiting one (its
   label); one of an earlier decision is *late* (in lockstep it is counted at once; in realtime

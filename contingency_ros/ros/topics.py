@@ -18,6 +18,8 @@ SCENE = "/sim/scene"
 OBSERVATION = "/sim/observation"
 EGO_ODOM = "/sim/ego_odom"
 MARKERS = "/sim/markers"
+TF = "/tf"                          # the moving frames: map -> ego, map -> target_<id>
+TF_STATIC = "/tf_static"            # the fixed ones: map -> conflict_point (tf_frames.py)
 EPISODE = "/sim/episode"
 GROUND_TRUTH = "/sim/ground_truth"  # the hidden truth: recorder and evaluation only
 SIM_START = "/sim/start"            # std_srvs/Trigger: start the episodes (autostart false)
@@ -33,6 +35,8 @@ TOPIC_TYPES = {
     OBSERVATION: "std_msgs/msg/Float32MultiArray",
     EGO_ODOM: "nav_msgs/msg/Odometry",
     MARKERS: "visualization_msgs/msg/MarkerArray",
+    TF: "tf2_msgs/msg/TFMessage",
+    TF_STATIC: "tf2_msgs/msg/TFMessage",
     EPISODE: "contingency_msgs/msg/EpisodeEvent",
     GROUND_TRUTH: "contingency_msgs/msg/GroundTruth",
     COMMAND: "geometry_msgs/msg/AccelStamped",

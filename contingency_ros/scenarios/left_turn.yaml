@@ -41,6 +41,9 @@ targets:
     yield_speed_mps: 2.0                 # slows to this, never lower: it never stops
     yield_deceleration_mps2: 4.0         # braking once it sees the ego turning
 
+traffic:                                 # evaluation episodes (training: every target aggressive)
+  p_aggressive: 0.5                      # each b_i aggressive with this probability
+
 timing:
   physics_dt_s: 0.1
   decision_dt_s: 0.5
@@ -61,6 +64,8 @@ perception:                              # what the ego's sensors report of each
   position_noise_std_m: 0.0              # Gaussian noise on its distance along its lane (0 = exact)
   speed_noise_std_mps: 0.0               # Gaussian noise on its speed (0 = exact)
   sensing_range_m: null                  # targets farther from the ego are not reported (null = no limit)
+  reported_position_noise_std_m: null    # the noise the reports state (their variances); null = the true noise
+  reported_speed_noise_std_mps: null     # ... a sensor noisier than it says has these below the true values
 
 belief:                                  # p(b_i | tau) and the estimate of what is not perceived
   update: likelihood                     # likelihood: Bayes with the sensor model; consistency: the paper's epsilon_v filter
@@ -70,11 +75,19 @@ belief:                                  # p(b_i | tau) and the estimate of what
   max_likelihood_ratio: 50.0             # one reading changes a behaviour's odds by at most this factor
   support_threshold: 0.01                # a behaviour below this probability is not rolled out
   desired_speed_hypotheses: 9            # desired-speed values per target in the estimator
+  desired_speed_prior_margin_mps: 5.0    # the desired-speed prior reaches this far beyond the spawn range ...
+  desired_speed_outside_prior: 0.05      # ... with this much of its mass (drivers outside the model's range)
+  model_error_inflation: 10.0            # model-error test: innovations this many times larger than the model's ...
+  model_error_threshold: 6.9             # ... once their CUSUM log-likelihood ratio exceeds this (log 1000)
+  noise_prior_readings: 20.0             # the stated sensor noise counts as this many readings when the innovations re-estimate it
 
 planner:
   samples: 200                           # M
   horizon_decisions: 20                  # rollouts end at episode end or after 10 s
   break_ties_by_progress: true           # equally safe policies: the one that clears the zone
                                          # soonest (false: the first, pi*, as Algorithm 2 reads)
-  uncertainty_margin_sigmas: 1.0         # rollouts widen collision intervals by this many sigma
+  uncertainty_margin_sigmas: 2.0         # rollouts widen collision intervals by this many sigma
                                          # of the estimate's position error (0: none)
+  unexplained_min_probability: 0.1       # a target whose motion the model cannot explain keeps both behaviours, each at least this likely
+  unexplained_margin_m: 0.0              # ... and its collision interval widens by this much
+  unexplained_gap_keeping: true          # ... and the rollouts also let every target keep its gap (brake only inside IDM's desired gap); the worse estimate counts

@@ -12,7 +12,6 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-import torch
 from numpy.typing import NDArray
 
 from ..greedy_policy import GreedyQPolicy
@@ -56,15 +55,17 @@ class DQNConfig:
 class DQNLearner:
     """One policy being learned: online and target Q-networks, optimiser, replay memory.
 
-    The networks start from torch's seeded ``QNetwork`` initialisation and are trained in numpy
-    (``mlp.py``); ``network()`` hands the current weights back as a ``QNetwork``."""
+    The networks start from ``NumpyMLP.initialised`` (nn.Linear's distribution, drawn from a
+    child of ``seed``'s numpy seed sequence) and are trained in numpy with compiled kernels
+    (``mlp.py``, ``kernels.py``): no BLAS and no torch kernel computes anything, so the weights
+    do not depend on the CPU. ``network()`` hands the current weights back as a ``QNetwork``."""
 
     def __init__(self, observation_size: int, n_actions: int, config: DQNConfig,
                  seed: int) -> None:
         self.config = config
-        torch.manual_seed(seed)
-        self.online = NumpyMLP.from_network(QNetwork(observation_size, n_actions,
-                                                     config.hidden_sizes))
+        init_rng = np.random.default_rng(np.random.SeedSequence(seed).spawn(1)[0])
+        self.online = NumpyMLP.initialised(
+            (observation_size, *config.hidden_sizes, n_actions), init_rng)
         self.target = NumpyMLP(self.online.sizes)
         self.target.copy_from(self.online)
         self.n_actions = n_actions

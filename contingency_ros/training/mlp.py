@@ -7,8 +7,12 @@ norm, one copy for the target network), costs a fraction of that. The mathematic
 ``nn.Linear`` layers with ReLU, the mean squared error, ``clip_grad_norm_`` and ``torch.optim.
 Adam`` with its defaults; ``test/test_dqn.py`` checks an update against torch's.
 
-Weights enter and leave as ``QNetwork`` (torch) state dicts, so initialisation (torch's seeded
-``nn.Linear`` init) and checkpoints are unchanged.
+Weights leave (and may enter) as ``QNetwork`` (torch) state dicts, so checkpoints are torch's.
+
+Every matrix product runs in ``kernels.py`` (compiled loops with one fixed order of operations)
+rather than BLAS, and initialisation draws from numpy's seeded generator rather than torch's
+``nn.Linear`` init (whose kernels differ by CPU too): the same seed gives the same weights bit for
+bit on any x86-64 CPU (``models/README.md``).
 """
 
 from __future__ import annotations
@@ -20,8 +24,9 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
-from ..greedy_policy import linear_weights, relu_mlp_forward
+from ..greedy_policy import linear_weights
 from ..qnetwork import QNetwork
+from .kernels import mlp_backward, mlp_forward, sum_of_squares
 
 F32 = NDArray[np.float32]
 
@@ -37,7 +42,7 @@ class NumpyMLP:
         self.flat: F32 = np.zeros(count, dtype=np.float32)
         self.layers = self.views(self.flat)
         self.grad: F32 = np.zeros_like(self.flat)     # written by ``backward``
-        self._grad_layers = self.views(self.grad)
+        self._sizes = np.asarray(self.sizes, dtype=np.int64)
 
     def views(self, flat: F32) -> list[tuple[F32, F32]]:
         """(W [in, out], b [out]) per layer, as views into ``flat`` (parameters or gradients)."""
@@ -48,6 +53,18 @@ class NumpyMLP:
             out.append((w, flat[at:at + o]))
             at += o
         return out
+
+    @classmethod
+    def initialised(cls, sizes: Sequence[int], rng: np.random.Generator) -> NumpyMLP:
+        """Weights and biases uniform on [-1/sqrt(fan_in), 1/sqrt(fan_in)), the distribution of
+        torch's ``nn.Linear`` init, drawn from ``rng`` layer by layer (W [in, out] row-major,
+        then b). Exact IEEE arithmetic on numpy's generator, so the same on every CPU."""
+        mlp = cls(sizes)
+        for (w, b), fan_in in zip(mlp.layers, mlp.sizes[:-1], strict=True):
+            bound = 1.0 / np.sqrt(np.float64(fan_in))
+            for p in (w, b):
+                p[...] = (bound * (2.0 * rng.random(p.shape) - 1.0)).astype(np.float32)
+        return mlp
 
     # ----------------------------------------------------------------------- torch interchange
     @classmethod
@@ -83,24 +100,24 @@ class NumpyMLP:
 
     # ------------------------------------------------------------------------------- compute
     def __call__(self, x: F32) -> F32:
-        return relu_mlp_forward(self.layers, x)
+        return self.forward(x)[0]
 
-    def forward(self, x: F32) -> tuple[F32, list[F32]]:
-        """Output and the inputs of every layer (post-ReLU activations), for ``backward``."""
-        inputs: list[F32] = []
-        return relu_mlp_forward(self.layers, x, inputs), inputs
+    def forward(self, x: F32) -> tuple[F32, F32]:
+        """Output [rows, out] and every layer's input (x, then each post-ReLU activation) in
+        one flat vector, for ``backward`` (``kernels.py``)."""
+        x = np.ascontiguousarray(x, dtype=np.float32)
+        if x.ndim != 2 or x.shape[1] != self.sizes[0]:
+            raise ValueError(f"inputs must be [B, {self.sizes[0]}], got {x.shape}")
+        rows = x.shape[0]
+        acts = np.empty(rows * sum(self.sizes), dtype=np.float32)
+        mlp_forward(self.flat, self._sizes, x, acts)
+        return acts[acts.size - rows * self.sizes[-1]:].reshape(rows, self.sizes[-1]), acts
 
-    def backward(self, inputs: list[F32], d_out: F32) -> None:
-        """Gradient of a loss with dL/d(output) = ``d_out``, written into the flat ``grad``."""
-        g = d_out
-        for k in range(len(self.layers) - 1, -1, -1):
-            w, _ = self.layers[k]
-            gw, gb = self._grad_layers[k]
-            np.matmul(inputs[k].T, g, out=gw)
-            g.sum(axis=0, out=gb)
-            if k > 0:
-                g = g @ w.T
-                g *= inputs[k] > 0.0          # ReLU: the layer input is the activation
+    def backward(self, acts: F32, d_out: F32) -> None:
+        """Gradient of a loss with dL/d(output) = ``d_out``, written into the flat ``grad``;
+        ``acts`` from ``forward``."""
+        mlp_backward(self.flat, self._sizes, acts, np.ascontiguousarray(d_out, np.float32),
+                     self.grad)
 
 
 @dataclass
@@ -141,7 +158,7 @@ class Adam:
 
 def clip_grad_norm(grad: F32, max_norm: float) -> float:
     """``torch.nn.utils.clip_grad_norm_`` on a flat gradient; returns the norm before."""
-    norm = float(np.sqrt(np.dot(grad, grad)))
+    norm = float(np.sqrt(sum_of_squares(grad)))
     coef = max_norm / (norm + 1e-6)
     if coef < 1.0:
         grad *= np.float32(coef)

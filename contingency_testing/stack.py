@@ -17,12 +17,17 @@ from rclpy.publisher import Publisher
 from rclpy.qos import QoSProfile
 from rclpy.signals import SignalHandlerOptions
 
-from .monitor import StackMonitor
-from .processes import NodeProcess, node_environment, node_process, stop_processes
-from .runtime_env import prepare_environment
+from contingency_ros.ros.monitor import StackMonitor
+from contingency_ros.ros.processes import (
+    NodeProcess,
+    node_environment,
+    node_process,
+    stop_processes,
+)
+from contingency_ros.ros.runtime_env import prepare_environment
 
 if TYPE_CHECKING:
-    from ..scenario import Scenario
+    from contingency_ros.scenario import Scenario
 
 
 def write_checkpoints(directory: Path, policies: Iterable[tuple[str, str, int]],
@@ -32,9 +37,9 @@ def write_checkpoints(directory: Path, policies: Iterable[tuple[str, str, int]],
     not depend on the weights being trained."""
     import torch
 
-    from ..checkpoint import save_policy
-    from ..qnetwork import QNetwork
-    from ..scenario import load_scenario
+    from contingency_ros.checkpoint import save_policy
+    from contingency_ros.qnetwork import QNetwork
+    from contingency_ros.scenario import load_scenario
 
     sc = load_scenario() if scenario is None else scenario
     for name, role, seed in policies:
@@ -43,6 +48,25 @@ def write_checkpoints(directory: Path, policies: Iterable[tuple[str, str, int]],
         save_policy(directory / name, net, name=name, role=role, scenario=sc, training={},
                     seed=seed)
     return directory
+
+
+def stack_policies(config: Path | None = None) -> list[tuple[str, str, str]]:
+    """(ROS policy name, checkpoint file name, role) of every policy section of the stack's
+    params file (default config/stack.yaml), in its order: the planner's planning order."""
+    import yaml
+
+    from contingency_ros.ros.paths import SOURCE_ROOT
+
+    path = config or SOURCE_ROOT / "config" / "stack.yaml"
+    sections = yaml.safe_load(path.read_text())
+    return [(p["policy_name"], Path(p["checkpoint"]).name, p["role"])
+            for s in sections.values() if "checkpoint" in (p := s["ros__parameters"])]
+
+
+def stack_checkpoints(config: Path | None = None) -> list[tuple[str, str, int]]:
+    """write_checkpoints' (name, role, seed) for the stack's policies: random weights, one seed
+    each."""
+    return [(ckpt, role, seed) for seed, (_, ckpt, role) in enumerate(stack_policies(config))]
 
 
 class NodeSet:
