@@ -91,8 +91,10 @@ def stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
     probe = Probe(DOMAIN)
     s = Stack(nodes, probe, models)
     try:
+        # The sim's command timeout is the stack's default (1 s): a stall of a few ticks on a
+        # loaded 2-core machine is not a stopped planner. The last test shortens it.
         nodes.start("sim_node", "sim_node", {"mode": "realtime", "realtime_rate_hz": 10.0,
-                                             "command_timeout_s": 0.5, "seed": 7})
+                                             "command_timeout_s": 1.0, "seed": 7})
         nodes.start("planner_node", "planner_node", {
             "policies": ["pi_star:optimal", "pi1:contingency", "third:other"]})
         s.start_policy("policy_pi_star", "pi_star", "pi_star", "optimal")
@@ -208,6 +210,8 @@ def test_every_policy_killed_planner_falls_back(stack: Stack) -> None:
 
 def test_planner_gone_sim_applies_its_fallback(stack: Stack) -> None:
     planner = next(p for p in stack.nodes.procs if p.name == "planner_node")
+    results = stack.probe.set_parameters("sim_node", {"command_timeout_s": 0.5})
+    assert results[0].successful, results[0].reason
     since = time.monotonic()
     planner.stopping = True
     planner.signal(signal.SIGINT)
