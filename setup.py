@@ -30,7 +30,7 @@ setup(
     # `pip install -e .` put the checkout on sys.path (setuptools' lenient editable mode)
     # rather than install an import finder, which setuptools announces with a notice box.
     package_dir={"": "."},
-    package_data={PACKAGE: ["py.typed", "scenarios/*.yaml"]},
+    package_data={PACKAGE: ["py.typed", "scenarios/*.yaml", "ros/fastdds_discovery.xml"]},
     data_files=data_files,
     python_requires=">=3.11",
     # What the library, the nodes and contingency-bag need (package.xml lists the same by

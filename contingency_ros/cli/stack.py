@@ -40,6 +40,7 @@ from typing import TYPE_CHECKING, Any
 
 import yaml
 
+from ..ros.runtime_env import PROFILE_VARIABLES
 from ..worlds.base import WORLDS
 
 if TYPE_CHECKING:
@@ -287,8 +288,11 @@ class Stack:
 
     def start_processes(self) -> None:
         """Start every node process (once)."""
+        # This process's own participant (the monitor, the lifecycle manager) discovers and
+        # is discovered like the nodes: the same ROS variables and Fast DDS profile.
         os.environ.update({k: v for k, v in self.env.items()
-                           if k.startswith("ROS_") or k == "AMENT_PREFIX_PATH"})
+                           if k.startswith("ROS_") or k in ("AMENT_PREFIX_PATH",
+                                                            *PROFILE_VARIABLES)})
         for p in self.procs:
             if p.popen is None:
                 p.start(self.env)
