@@ -29,6 +29,7 @@ from contingency_ros.evaluation import (
     PRIVILEGED,
     SUMO_DRIVER,
     TIME_MARGIN,
+    canonical_controller,
     canonical_result,
 )
 from contingency_ros.scenario import load_scenario
@@ -486,6 +487,51 @@ def baselines(_: str) -> str:
     return "\n".join(rows)
 
 
+BASELINE_BENCH_LIMIT_S = 20 * 60    # bench/baselines.py with its defaults, on this machine
+P99_RATIO_TARGET = 100              # H-control's p99 at most 1/100 of POMCP's closest budget's
+
+
+def baselines_targets(_: str) -> str:
+    """The baselines' targets, from the same rows: the project's H-control + init. at the
+    scenario's M against POMCP at every budget (on POMCP's own episodes: its
+    reference_success_rate) and against the rule; its p99 against the p99 of the POMCP budget
+    whose success comes closest to H-control's on the same episodes (ties: the cheapest)."""
+    result = load("baselines")
+    m = load_scenario().planner.samples
+    rows = result["rows"]
+    mine = next(r for r in rows if canonical_controller(r["controller"]) == PROJECT
+                and r["samples"] == m)
+    rule = next(r for r in rows if r["controller"] == TIME_MARGIN)
+    pomcp = [r for r in rows if r["controller"] == "pomcp"]
+    as_safe = all(r["reference_success_rate"] >= r["success_rate"] for r in pomcp)
+    closest = min(pomcp, key=lambda r: (abs(r["success_rate"] - r["reference_success_rate"]),
+                                        r["decision_cpu_ms_p99"]))
+    cpu_ratio = closest["decision_cpu_ms_p99"] / mine["decision_cpu_ms_p99"]
+    wall_ratio = closest["decision_ms_p99"] / mine["decision_ms_p99"]
+    pomcp_cells = "; ".join(f"{r['pomcp_sims']} sims ({r['episodes']} episodes): POMCP "
+                            f"{f3(r['success_rate'])}, H-control "
+                            f"{f3(r['reference_success_rate'])}" for r in pomcp)
+    out = ["| target | measured | met? |", "|---|---|---|",
+           f"| {SHORT[PROJECT]} (M = {m}) at least as safe as POMCP at every budget, on "
+           f"POMCP's episodes | {pomcp_cells} | {'yes' if as_safe else '**no**'} |",
+           f"| at least as safe as the rule | {f3(mine['success_rate'])} against "
+           f"{f3(rule['success_rate'])} | "
+           f"{'yes' if mine['success_rate'] >= rule['success_rate'] else '**no**'} |",
+           f"| average score no worse than the rule's | {f3(mine['avg_score'])} against "
+           f"{f3(rule['avg_score'])} | "
+           f"{'yes' if mine['avg_score'] >= rule['avg_score'] else '**no**'} |",
+           f"| p99 decision time ≤ 1/{P99_RATIO_TARGET} of the closest POMCP budget's "
+           f"({closest['pomcp_sims']} sims) | CPU {mine['decision_cpu_ms_p99']:.2f} against "
+           f"{closest['decision_cpu_ms_p99']:.2f} ms (1/{cpu_ratio:.1f}); wall "
+           f"{mine['decision_ms_p99']:.2f} against {closest['decision_ms_p99']:.2f} ms "
+           f"(1/{wall_ratio:.1f}) | "
+           f"{'yes' if min(cpu_ratio, wall_ratio) >= P99_RATIO_TARGET else '**no**'} |",
+           f"| `bench/baselines.py` with its defaults ≤ {BASELINE_BENCH_LIMIT_S // 60} min | "
+           f"{result['elapsed_s']} s | "
+           f"{'yes' if result['elapsed_s'] <= BASELINE_BENCH_LIMIT_S else '**no**'} |"]
+    return "\n".join(out)
+
+
 BLOCKS: dict[str, tuple[Callable[[str], str], str]] = {
     "table1": (table1, "table1"),
     "table1_per_run": (table1_per_run, "table1"),
@@ -501,6 +547,7 @@ BLOCKS: dict[str, tuple[Callable[[str], str], str]] = {
     "worlds_per_run": (worlds_per_run, ""),
     "sumo": (sumo, ""),
     "baselines": (baselines, ""),
+    "baselines_targets": (baselines_targets, ""),
 }
 
 _BLOCK = re.compile(r"(<!-- BEGIN (\w+) -->\n)(.*?)(<!-- END \2 -->)", re.S)
