@@ -63,6 +63,7 @@ from contingency_ros.evaluation import (  # noqa: E402
     evaluate_run,
 )
 from contingency_ros.scenario import load_scenario  # noqa: E402
+from contingency_ros.worlds.base import WORLDS  # noqa: E402
 
 HCONTROL_RBINIT = "hcontrol_rbinit"
 REFERENCE = HCONTROL_RBINIT_PI2      # at the scenario's M, on each POMCP row's episodes
@@ -126,21 +127,31 @@ def main() -> int:
                     help="POMCP simulations per decision (default 30 100 400)")
     ap.add_argument("--pomcp-configs", type=int, nargs="+", default=[40, 15, 8],
                     help="configurations per seed for each POMCP budget (default 40 15 8)")
+    ap.add_argument("--world", choices=WORLDS, default="packaged",
+                    help="the world the episodes drive in (default packaged; sumo: Eclipse "
+                         "SUMO's drivers, the sumo extra), the planner's model staying the "
+                         "packaged scenario, as contingency-eval --world")
     ap.add_argument("--models", type=Path, default=REPO / "models")
-    ap.add_argument("--json", type=Path, default=REPO / "docs" / "results" / "baselines.json")
-    ap.add_argument("--figure", type=Path, default=REPO / "docs" / "img" / "baselines.png")
+    ap.add_argument("--json", type=Path, help="default docs/results/baselines.json "
+                    "(--world sumo: baselines_sumo.json)")
+    ap.add_argument("--figure", type=Path, help="default docs/img/baselines.png "
+                    "(--world sumo: baselines_sumo.png)")
     ap.add_argument("--redraw", action="store_true",
                     help="only draw --figure again from the rows of an existing --json")
     args = ap.parse_args()
+    suffix = "" if args.world == "packaged" else f"_{args.world}"
+    args.json = args.json or REPO / "docs" / "results" / f"baselines{suffix}.json"
+    args.figure = args.figure or REPO / "docs" / "img" / f"baselines{suffix}.png"
     if args.redraw:
-        draw(canonical_result(json.loads(args.json.read_text()))["rows"], args.figure)
+        saved = canonical_result(json.loads(args.json.read_text()))
+        draw(saved["rows"], args.figure, saved.get("world", "packaged"))
         return 0
     if len(args.pomcp_configs) != len(args.pomcp_sims):
         ap.error("give one --pomcp-configs per --pomcp-sims")
     if min(args.pomcp_sims) < 1 or min(args.pomcp_configs) < 1 or args.configs < 1:
         ap.error("budgets and configuration counts must be positive")
     seeds = tuple(args.seeds)
-    base = EvalSpec(load_scenario(None), args.models, seeds, args.configs)
+    base = EvalSpec(load_scenario(None), args.models, seeds, args.configs, world=args.world)
     default_m = base.scenario.planner.samples
     rows = [Row("time margin (rule)", TIME_MARGIN, args.configs)]
     rows += [Row(f"POMCP {k} sims/decision", POMCP, n, pomcp=PomcpParams(num_sims=k))
@@ -172,7 +183,8 @@ def main() -> int:
             ref = [r for s in seeds for r in reference[s][:row.configs]]
             e["reference_success_rate"] = summary(ref)["success_rate"]
         entries.append(e)
-    print(f"Success against compute: seeds {' '.join(map(str, seeds))}; rule and H-control "
+    print(f"Success against compute in the {args.world} world: seeds "
+          f"{' '.join(map(str, seeds))}; rule and H-control "
           f"rows {args.configs} configurations per seed ({args.configs * len(seeds)} "
           "episodes); POMCP rows fewer, as the episodes column says (their episodes are the "
           "first configurations of the same seeds). Decision time per decision, one process "
@@ -185,12 +197,12 @@ def main() -> int:
     print("|---|---|---|---|---|---|---|---|---|---|---|")
     for e in entries:
         score = "n/a" if e["avg_score"] is None else f"{e['avg_score']:.3f}"
-        ref = f"{e['reference_success_rate']:.3f}" if "reference_success_rate" in e else "—"
+        same = f"{e['reference_success_rate']:.3f}" if "reference_success_rate" in e else "—"
         print(f"| {e['label']} | {e['episodes']} | {e['success_rate']:.3f} | "
               f"{e['collision_rate']:.3f} | {e['timeout_rate']:.3f} | {score} | "
               f"{e['decision_cpu_ms_p50']:.2f} | {e['decision_cpu_ms_p99']:.2f} | "
-              f"{e['decision_ms_p50']:.2f} | {e['decision_ms_p99']:.2f} | {ref} |")
-    result = {"seeds": list(seeds), "configs_per_seed": args.configs,
+              f"{e['decision_ms_p50']:.2f} | {e['decision_ms_p99']:.2f} | {same} |")
+    result = {"world": args.world, "seeds": list(seeds), "configs_per_seed": args.configs,
               "scenario_sha256": base.scenario.digest(), "models": _repository_path(args.models),
               "elapsed_s": round(time.perf_counter() - t0, 1),
               "load_average_before_after": [round(load_before[0], 2),
@@ -198,7 +210,7 @@ def main() -> int:
               "rows": entries}
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps(result, indent=2) + "\n")
-    draw(entries, args.figure)
+    draw(entries, args.figure, args.world)
     print(f"\nwrote {args.json} and {args.figure}")
     print(json.dumps({"elapsed_s": result["elapsed_s"],
                       **{e["label"]: [e["success_rate"], round(e["decision_cpu_ms_p50"], 3)]
@@ -206,7 +218,7 @@ def main() -> int:
     return 0
 
 
-def draw(entries: list[dict[str, Any]], path: Path) -> None:
+def draw(entries: list[dict[str, Any]], path: Path, world: str) -> None:
     """Success rate against p50 CPU time per decision (log x), one series per family."""
     import matplotlib
 
@@ -241,8 +253,9 @@ def draw(entries: list[dict[str, Any]], path: Path) -> None:
     ax.set_xlabel("CPU time per decision, p50 [ms] (log)")
     ax.set_ylabel("success rate")
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=8, loc="lower right")
-    ax.set_title("Success against compute (same episodes; POMCP rows on a prefix, n episodes)")
+    ax.legend(fontsize=8, loc="lower left")
+    ax.set_title(f"Success against compute ({world} world; same episodes; POMCP rows on a "
+                 "prefix, n episodes)", fontsize=9)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=120)

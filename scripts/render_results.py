@@ -467,10 +467,10 @@ def sumo(_: str) -> str:
     return "\n".join(rows)
 
 
-def baselines(_: str) -> str:
+def baselines(name: str) -> str:
     """bench/baselines.py: success against compute of the baselines and H-control on the same
-    episodes (POMCP on fewer, as each row says)."""
-    result = load("baselines")
+    episodes (POMCP on fewer, as each row says), from ``docs/results/<name>.json``."""
+    result = load(name)
     rows = ["| controller | episodes | success | collisions | timeouts | average score | "
             "CPU ms per decision p50 | p99 |", "|---|---|---|---|---|---|---|---|"]
     for r in result["rows"]:
@@ -481,7 +481,7 @@ def baselines(_: str) -> str:
     seeds = ", ".join(map(str, result["seeds"]))
     rows += ["", f"Evaluation seeds {seeds} × {result['configs_per_seed']} configurations "
              f"(POMCP on the first episodes of them, the count in its row), models "
-             f"`{result['models']}`; `docs/results/baselines.json`, "
+             f"`{result['models']}`; `docs/results/{name}.json`, "
              f"{result['elapsed_s']} s of wall time (load average "
              f"{result['load_average_before_after'][0]} before the run)."]
     return "\n".join(rows)
@@ -489,14 +489,16 @@ def baselines(_: str) -> str:
 
 BASELINE_BENCH_LIMIT_S = 20 * 60    # bench/baselines.py with its defaults, on this machine
 P99_RATIO_TARGET = 100              # H-control's p99 at most 1/100 of POMCP's closest budget's
+BENCH_DEFAULT_POMCP_CONFIGS = (40, 15, 8)   # bench/baselines.py --pomcp-configs default
 
 
-def baselines_targets(_: str) -> str:
+def baselines_targets(name: str) -> str:
     """The baselines' targets, from the same rows: the project's H-control + init. at the
     scenario's M against POMCP at every budget (on POMCP's own episodes: its
     reference_success_rate) and against the rule; its p99 against the p99 of the POMCP budget
-    whose success comes closest to H-control's on the same episodes (ties: the cheapest)."""
-    result = load("baselines")
+    whose success comes closest to H-control's on the same episodes (ties: the cheapest), from
+    ``docs/results/<name>.json``."""
+    result = load(name)
     m = load_scenario().planner.samples
     rows = result["rows"]
     mine = next(r for r in rows if canonical_controller(r["controller"]) == PROJECT
@@ -526,10 +528,21 @@ def baselines_targets(_: str) -> str:
            f"{mine['decision_ms_p99']:.2f} against {closest['decision_ms_p99']:.2f} ms "
            f"(1/{wall_ratio:.1f}) | "
            f"{'yes' if min(cpu_ratio, wall_ratio) >= P99_RATIO_TARGET else '**no**'} |",
-           f"| `bench/baselines.py` with its defaults ≤ {BASELINE_BENCH_LIMIT_S // 60} min | "
-           f"{result['elapsed_s']} s | "
-           f"{'yes' if result['elapsed_s'] <= BASELINE_BENCH_LIMIT_S else '**no**'} |"]
+           bench_time_row(result, [r["configs_per_seed"] for r in pomcp])]
     return "\n".join(out)
+
+
+def bench_time_row(result: dict[str, Any], pomcp_configs: list[int]) -> str:
+    """The wall-time target is for bench/baselines.py's defaults; a run with other POMCP
+    episode counts reports its time without a verdict."""
+    limit = f"≤ {BASELINE_BENCH_LIMIT_S // 60} min"
+    if pomcp_configs != list(BENCH_DEFAULT_POMCP_CONFIGS):
+        return (f"| `bench/baselines.py` with its defaults {limit} | this run (POMCP on "
+                f"{', '.join(map(str, pomcp_configs))} configurations per seed, not the "
+                f"defaults): {result['elapsed_s']} s | — |")
+    met = "yes" if result["elapsed_s"] <= BASELINE_BENCH_LIMIT_S else "**no**"
+    return (f"| `bench/baselines.py` with its defaults {limit} | {result['elapsed_s']} s | "
+            f"{met} |")
 
 
 BLOCKS: dict[str, tuple[Callable[[str], str], str]] = {
@@ -546,8 +559,10 @@ BLOCKS: dict[str, tuple[Callable[[str], str], str]] = {
     "worlds": (worlds, ""),
     "worlds_per_run": (worlds_per_run, ""),
     "sumo": (sumo, ""),
-    "baselines": (baselines, ""),
-    "baselines_targets": (baselines_targets, ""),
+    "baselines": (baselines, "baselines"),
+    "baselines_targets": (baselines_targets, "baselines"),
+    "baselines_sumo": (baselines, "baselines_sumo"),
+    "baselines_sumo_targets": (baselines_targets, "baselines_sumo"),
 }
 
 _BLOCK = re.compile(r"(<!-- BEGIN (\w+) -->\n)(.*?)(<!-- END \2 -->)", re.S)
