@@ -33,4 +33,8 @@ ev slower_targets "${runs[@]}" --privileged --set targets.desired_speed_min_mps=
 .venv/bin/python scripts/evaluate_worlds.py
 # The time-margin rule on the same episodes of every world (added to those tables).
 .venv/bin/python scripts/evaluate_worlds.py --controllers time_margin --out docs/results/worlds_time_margin
+# Success against compute: the baselines and H-control (docs/results/baselines*.json, docs/img/;
+# about 8 and 14 minutes).
+.venv/bin/python bench/baselines.py
+.venv/bin/python bench/baselines.py --world sumo --pomcp-configs 100 100 100
 .venv/bin/python scripts/render_results.py
