@@ -362,13 +362,7 @@ class Stack:
         end_wall = time.monotonic() + self.args.timeout if self.args.timeout else math.inf
 
         def finished() -> bool:
-            for k in sorted(m.episodes):
-                rec = m.episodes[k]
-                if k in printed or rec.end is None:
-                    continue
-                if not rec.ready(time.monotonic(), DECISION_GRACE_S):
-                    break
-                printed.add(k)
+            for rec in m.take_ready(printed, DECISION_GRACE_S):
                 if not self.args.quiet:
                     print(_format_episode(rec), flush=True)
             return bool(n) and len(printed) >= n

@@ -103,6 +103,21 @@ class StackMonitor(Node):
             self.episodes[episode] = EpisodeRecord(episode)
         return self.episodes[episode]
 
+    def take_ready(self, taken: set[int], grace_s: float) -> list[EpisodeRecord]:
+        """The ended episodes not in ``taken`` whose last decisions are in
+        (``EpisodeRecord.ready`` with ``grace_s``), in episode order, stopping at the first
+        ended one that is not ready yet; they are added to ``taken``."""
+        out: list[EpisodeRecord] = []
+        for k in sorted(self.episodes):
+            rec = self.episodes[k]
+            if k in taken or rec.end is None:
+                continue
+            if not rec.ready(time.monotonic(), grace_s):
+                break
+            taken.add(k)
+            out.append(rec)
+        return out
+
     def _on_episode(self, msg: EpisodeEvent) -> None:
         try:
             event = parse_episode_event(msg)

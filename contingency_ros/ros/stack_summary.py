@@ -88,13 +88,7 @@ def main(argv: list[str] | None = None) -> int:
     printed: set[int] = set()
 
     def print_ready(grace_s: float) -> None:
-        for k in sorted(m.episodes):
-            rec = m.episodes[k]
-            if k in printed or rec.end is None:
-                continue
-            if not rec.ready(time.monotonic(), grace_s):
-                break
-            printed.add(k)
+        for rec in m.take_ready(printed, grace_s):
             print(_format_episode(rec), flush=True)
 
     def recorder_listens() -> bool:

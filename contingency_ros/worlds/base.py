@@ -62,6 +62,20 @@ def check_action(sim: Simulator, action: int | None, own_driver: bool) -> None:
         raise WorldError(f"action index {action} out of range [0, {sim.n_actions})")
 
 
+def check_one_episode(initial: SimState) -> None:
+    """A world's ``reset`` takes one episode (batch 1)."""
+    if initial.batch_size != 1:
+        raise WorldError(f"a world runs one episode at a time, got a batch of "
+                         f"{initial.batch_size}")
+
+
+def current_state(state: SimState | None) -> SimState:
+    """A world's ``state``: the episode's, once ``reset`` started one."""
+    if state is None:
+        raise WorldError("the world has no episode yet: call reset first")
+    return state
+
+
 def make_world(name: str, scenario: Scenario) -> World:
     """The world backend ``name`` (one of ``WORLDS``) over ``scenario``."""
     if name == "packaged":

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from ..scenario import Scenario
 from ..simulator import SimState, Simulator, StepOutcome
-from .base import WorldError, check_action, one_action
+from .base import check_action, check_one_episode, current_state, one_action
 
 
 class PackagedWorld:
@@ -22,14 +22,10 @@ class PackagedWorld:
 
     @property
     def state(self) -> SimState:
-        if self._state is None:
-            raise WorldError("the world has no episode yet: call reset first")
-        return self._state
+        return current_state(self._state)
 
     def reset(self, initial: SimState, seed: int, episode: int) -> SimState:
-        if initial.batch_size != 1:
-            raise WorldError(f"a world runs one episode at a time, got a batch of "
-                             f"{initial.batch_size}")
+        check_one_episode(initial)
         self._state = initial.copy()
         return self._state
 

@@ -32,7 +32,7 @@ import numpy as np
 
 from ...scenario import Scenario
 from ...simulator import SimState, Simulator, StepOutcome
-from ..base import WorldError, check_action
+from ..base import WorldError, check_action, check_one_episode, current_state
 from .backend import require_libsumo
 from .collisions import CollisionCounts, CollisionRecord
 from .network import SumoNetwork, build_network
@@ -172,16 +172,12 @@ class SumoWorld:
     # ---------------------------------------------------------------------------- episodes
     @property
     def state(self) -> SimState:
-        if self._state is None:
-            raise WorldError("the world has no episode yet: call reset first")
-        return self._state
+        return current_state(self._state)
 
     def reset(self, initial: SimState, seed: int, episode: int) -> SimState:
         if self.closed:
             raise WorldError("this SumoWorld is closed")
-        if initial.batch_size != 1:
-            raise WorldError(f"a world runs one episode at a time, got a batch of "
-                             f"{initial.batch_size}")
+        check_one_episode(initial)
         rng = np.random.default_rng([seed, episode, SEED_STREAM])
         self._episode = None
         self._run_sumo("load", int(rng.integers(0, 2**31 - 1)))
