@@ -83,3 +83,8 @@ class GreedyQPolicy:
 
     def __call__(self, obs: NDArray[np.float32]) -> NDArray[np.int64]:
         return np.argmax(self.q_values(obs), axis=1).astype(np.int64)
+
+    def actions_into(self, obs: NDArray[np.float32], out: NDArray[np.int64]) -> None:
+        """``out[:] = self(obs)`` without the checks and the copy, for the rollout engine's
+        own float32 [B, obs] buffers (the same arithmetic, hence the same actions)."""
+        np.argmax(relu_mlp_forward(self.layers, obs), axis=1, out=out)

@@ -146,23 +146,19 @@ def rollout(sim: Simulator, state: SimState, mu: NDArray[np.int8],
             raise ValueError(f"gap_keeping must be [{state.target_count}] flags, got "
                              f"{np.shape(gap_keeping)}")
         keeping[np.asarray(gap_keeping, dtype=bool)] = 1.0
+    write_actions = [_action_writer(policy, sim.n_actions) for policy in policies]
+    bounds = np.empty(n_pol + 1, dtype=np.int64)
     n, steps, policy_rows = total, 0, 0
     while steps < horizon_decisions and n:
         n_unique = observe_distinct(
             n, batch.ego_s_m, batch.ego_v_mps, batch.target_d_m, batch.target_v_mps,
             rollout_id, n_cfg, unique_obs, unique_index, unique_policy, sim.observation_params,
-            share)
-        bounds = np.searchsorted(unique_policy[:n_unique], np.arange(n_pol + 1))
-        for p, policy in enumerate(policies):
-            lo, hi = int(bounds[p]), int(bounds[p + 1])
+            share, bounds)
+        for p, write in enumerate(write_actions):
+            lo, hi = bounds[p], bounds[p + 1]
             if hi > lo:
-                actions = np.asarray(policy(unique_obs[lo:hi]))
-                if actions.shape != (hi - lo,) or actions.dtype.kind not in "iu":
-                    raise ValueError(f"a policy must return integer actions of shape "
-                                     f"({hi - lo},), got {actions.dtype} {actions.shape}")
-                unique_action[lo:hi] = actions
+                write(unique_obs[lo:hi], unique_action[lo:hi])
         policy_rows += n_unique
-        _check_action_range(unique_action[:n_unique], sim.n_actions)
         n = advance_rollouts(
             n, batch.ego_s_m, batch.ego_v_mps, batch.target_d_m, batch.target_v_mps,
             batch.target_desired_v_mps, batch.behaviour, batch.decision_index, rollout_id,
@@ -175,7 +171,29 @@ def rollout(sim: Simulator, state: SimState, mu: NDArray[np.int8],
                          int(counts[1]), policy_rows)
 
 
-def _check_action_range(actions: NDArray[np.int64], n_actions: int) -> None:
+ActionWriter = Callable[[NDArray[np.float32], NDArray[np.int64]], None]
+
+
+def _action_writer(policy: Policy, n_actions: int) -> ActionWriter:
+    """How the engine gets a policy's actions for a batch of observations into its action
+    buffer: a policy that offers ``actions_into(obs, out)`` and declares ``n_actions`` equal to
+    the simulator's writes them itself (no copy, and its argmax is in range by construction);
+    any other callable is called and its answer checked (shape, integer type, range)."""
+    into = getattr(policy, "actions_into", None)
+    if into is not None and getattr(policy, "n_actions", None) == n_actions:
+        return into
+
+    def checked(obs: NDArray[np.float32], out: NDArray[np.int64]) -> None:
+        actions = np.asarray(policy(obs))
+        if actions.shape != out.shape or actions.dtype.kind not in "iu":
+            raise ValueError(f"a policy must return integer actions of shape "
+                             f"{out.shape}, got {actions.dtype} {actions.shape}")
+        _check_action_range(actions, n_actions)
+        out[:] = actions
+    return checked
+
+
+def _check_action_range(actions: NDArray[np.integer], n_actions: int) -> None:
     if not _actions_in_range(actions, n_actions):
         raise ValueError(f"action indices must be in [0, {n_actions}), got "
                          f"{actions.min()}..{actions.max()}")
@@ -197,9 +215,11 @@ def observe_distinct(
     unique_index: np.ndarray,      # [R] out: row -> its observation in unique_obs
     unique_policy: np.ndarray,     # [R] out: policy of each distinct observation
     obs_params: np.ndarray, share: bool,
+    bounds: np.ndarray,            # [P + 1] out: policy p owns rows [bounds[p], bounds[p+1])
 ) -> int:
     """Observations of the first ``n`` rows; a row equal to the previous distinct one of the
-    same policy is not repeated. Returns how many distinct observations were written."""
+    same policy is not repeated. Returns how many distinct observations were written (rows
+    are in policy order, so each policy's observations are one slice)."""
     u = 0
     width = unique_obs.shape[1]
     for j in range(n):
@@ -217,6 +237,11 @@ def observe_distinct(
             unique_policy[u] = p
             unique_index[j] = u
             u += 1
+    k = 0
+    for p in range(bounds.shape[0]):
+        while k < u and unique_policy[k] < p:
+            k += 1
+        bounds[p] = k
     return u
 
 

@@ -16,6 +16,7 @@ from contingency_ros.belief import Belief, sample_configurations
 from contingency_ros.controller import HierarchicalController
 from contingency_ros.episodes import run_hcontrol, run_hcontrol_episode
 from contingency_ros.estimation import SceneEstimator
+from contingency_ros.greedy_policy import GreedyQPolicy
 from contingency_ros.perception import Perception
 from contingency_ros.planner import ContingencyPlanner, Policy, choose_policy
 from contingency_ros.scenario import load_scenario
@@ -326,6 +327,39 @@ def test_a_bad_policy_output_is_refused_by_name(sim: Simulator) -> None:
     with pytest.raises(ValueError, match="integer actions of shape"):
         planner.decide(state, Belief.uniform(N), [lambda obs: np.zeros(len(obs) + 1, int)],
                        np.random.default_rng(0))
+
+
+def random_greedy_policy(sim: Simulator, seed: int, n_actions: int) -> GreedyQPolicy:
+    rng = np.random.default_rng(seed)
+    sizes = (sim.observation_size, 32, 32, n_actions)
+    return GreedyQPolicy([(rng.normal(0.0, 0.5, (i, o)).astype(np.float32),
+                           rng.normal(0.0, 0.1, o).astype(np.float32))
+                          for i, o in itertools.pairwise(sizes)])
+
+
+def test_a_q_network_writes_the_actions_its_call_returns(sim: Simulator) -> None:
+    """The engine lets a Q-network write its argmax into its buffer; the rollouts are those of
+    the same network called as a plain function (and checked)."""
+    state = mixed_state(sim)
+    rng = np.random.default_rng(11)
+    mu = (rng.random((120, N)) < 0.5).astype(np.int8)
+    weights = rng.uniform(0.1, 1.0, mu.shape[0])
+    nets = [random_greedy_policy(sim, seed, sim.n_actions) for seed in (1, 2)]
+    direct = ContingencyPlanner(sim).rollout(state, mu, weights, nets)
+    called = ContingencyPlanner(sim).rollout(state, mu, weights,
+                                            [lambda obs, n=n: n(obs) for n in nets])
+    assert direct.simulated_rows > 0
+    for name in ("collided", "clear_decisions", "configurations", "weights"):
+        np.testing.assert_array_equal(getattr(direct, name), getattr(called, name))
+    assert (direct.decisions, direct.simulated_rows, direct.policy_rows) == \
+        (called.decisions, called.simulated_rows, called.policy_rows)
+
+
+def test_a_q_network_with_more_actions_than_the_simulator_is_checked(sim: Simulator) -> None:
+    wide = random_greedy_policy(sim, 3, sim.n_actions + 40)
+    planner = ContingencyPlanner(sim, samples=8)
+    with pytest.raises(ValueError, match=rf"action indices must be in \[0, {sim.n_actions}\)"):
+        planner.decide(mixed_state(sim), Belief.uniform(N), [wide], np.random.default_rng(0))
 
 
 # --------------------------------------------------------------------------- episodes
