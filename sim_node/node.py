@@ -6,7 +6,8 @@ observation computed from that scene (/sim/observation), the ego's odometry, and
 truth (mu, desired speeds, exact states: contingency_msgs/GroundTruth, latched, on
 /sim/ground_truth, for the recorder and the evaluation only), all labelled with the decision,
 and /tf (frames ``ego`` and ``target_<id>`` in ``map``); markers at most every
-``marker_period_s`` of wall time; /tf_static and episode events on /sim/episode (without mu)
+``marker_period_s`` of wall time (odometry, /tf and markers only while some node subscribes:
+``sim_session.ON_DEMAND_TOPICS``); /tf_static and episode events on /sim/episode (without mu)
 at each episode's start. It applies the acceleration of the /planner/command with the
 current label and steps the world (``worlds``: the packaged simulator, or Eclipse SUMO with
 ``world: sumo``), built from its own scenario (``world_scenario``, ``world_overrides``) apart
@@ -126,6 +127,7 @@ class SimNode(LifecycleNode):
             self.params = params = sim_parameters(self)
             self.session = session = open_session(params, *self.carry)
             self.pubs = create_sim_publishers(self, params)
+            session.listened = self._listened
             self.starter = SimStart(session)
             if self.policies_msg is not None:
                 self._report(self.starter.on_planner_policies(self.policies_msg))
@@ -171,6 +173,9 @@ class SimNode(LifecycleNode):
         self.session, self.starter, self.params, self.pubs = None, None, None, {}
 
     # ------------------------------------------------------------------------- outputs
+    def _listened(self, topic: str) -> bool:     # does some node subscribe to topic now?
+        return topic in self.pubs and self.pubs[topic].get_subscription_count() > 0
+
     def _emit(self, outputs: Iterable[Output]) -> None:
         """Each output as it comes (to its publisher, the log, /diagnostics); then the
         decision published awaits its command."""
@@ -234,8 +239,7 @@ class SimNode(LifecycleNode):
             self._poll_gate(now)
         pause = session.tick_pause_s(now)
         if pause > 0.0:
-            # The last stretch to a realtime tick in a plain sleep.
-            time.sleep(pause)
+            time.sleep(pause)           # the last stretch to a realtime tick
         self._emit(session.advance(time.monotonic() if pause > 0.0 else now))
         if now >= self.next_summary:
             self.next_summary = now + params.diagnostics_period_s

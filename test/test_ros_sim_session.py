@@ -16,6 +16,7 @@ from contingency_ros.ros import topics
 from contingency_ros.ros.convert import command_msg, parse_observation, time_ns
 from contingency_ros.ros.sim_parameters import SimParameters
 from contingency_ros.ros.sim_session import (
+    ON_DEMAND_TOPICS,
     SIM_TIME_START_NS,
     Log,
     Output,
@@ -51,6 +52,30 @@ def published(outputs: list[Output]) -> list[str]:
 def message(outputs: list[Output], topic: str) -> object:
     (msg,) = [o.msg for o in outputs if isinstance(o, Publish) and o.topic == topic]
     return msg
+
+
+def test_odometry_tf_and_markers_are_built_only_while_listened_to() -> None:
+    s = session(seed=3)
+    listening: set[str] = set()
+    asked: list[str] = []
+
+    def listened(topic: str) -> bool:
+        asked.append(topic)
+        return topic in listening
+
+    s.listened = listened
+    out = run(s.start(10.0))
+    assert published(out) == [topics.EPISODE, *[t for t in DECISION
+                                                if t not in ON_DEMAND_TOPICS], topics.TF_STATIC]
+    assert set(asked) == set(ON_DEMAND_TOPICS)
+    s.published(10.0)
+    listening.add(topics.TF)
+    label = s.label
+    assert label is not None
+    assert s.on_command(command_msg(label, s.sim_ns, 0.0), 10.01) is None
+    out = run(s.advance(10.01))
+    assert topics.TF in published(out)
+    assert topics.EGO_ODOM not in published(out) and topics.MARKERS not in published(out)
 
 
 def test_start_publishes_the_episode_start_then_decision_0_scene_first() -> None:

@@ -25,7 +25,7 @@ lockstep). The command and tick rules are ``sim_timing``'s.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any
 
@@ -97,20 +97,33 @@ class Publish:
 
 Output = Publish | Log | Problem
 
+ON_DEMAND_TOPICS = (topics.EGO_ODOM, topics.TF, topics.MARKERS)
+"""Per-decision topics that only viewers and recorders read: each decision's message is built
+and published only while ``SimSession.listened`` says some node subscribes (volatile topics: a
+subscriber that joins later gets the next one, as it would anyway)."""
+
+
+def _every_topic(topic: str) -> bool:
+    return True
+
 
 class SimSession:
     """The episodes of one world, driven by the wall time and the commands that arrive.
 
     ``world`` is built from the world scenario ``scenario``; ``model`` is the scenario the
     planner and the policies use (the observation encoding published). Methods that return an
-    iterator change the session as it is consumed: iterate each to its end.
+    iterator change the session as it is consumed: iterate each to its end. ``listened(topic)``
+    (default: every topic) says whether some node subscribes to one of ``ON_DEMAND_TOPICS``
+    now; the node sets it from its publishers' subscription counts.
     """
+
 
     def __init__(self, world: World, model: Scenario, scenario: Scenario,
                  params: SimParameters) -> None:
         self.world = world
         self.sim = world.sim
         self.params = params
+        self.listened: Callable[[str], bool] = _every_topic
         self.lockstep = params.mode == "lockstep"
         self.p_aggressive = (scenario.traffic.p_aggressive if params.p_aggressive < 0.0
                              else params.p_aggressive)
@@ -275,10 +288,14 @@ class SimSession:
             yield Publish(topics.GROUND_TRUTH, ground_truth_msg(
                 state, self.params.seed, self.episode, scene.target_id, self.sim_ns))
         yield from self._clock(now)
-        yield Publish(topics.EGO_ODOM, odom_msg(self.sim.path, float(state.ego_s_m[0]),
-                                                float(state.ego_v_mps[0]), self.sim_ns))
-        yield Publish(topics.TF, self.frames.message(state, self.sim_ns))
-        if self.params.marker_period_s > 0.0 and now >= self.next_marker:
+        listened = self.listened
+        if listened(topics.EGO_ODOM):
+            yield Publish(topics.EGO_ODOM, odom_msg(self.sim.path, float(state.ego_s_m[0]),
+                                                    float(state.ego_v_mps[0]), self.sim_ns))
+        if listened(topics.TF):
+            yield Publish(topics.TF, self.frames.message(state, self.sim_ns))
+        if (self.params.marker_period_s > 0.0 and now >= self.next_marker
+                and listened(topics.MARKERS)):
             self.next_marker = now + self.params.marker_period_s
             yield Publish(topics.MARKERS, self.markers.message(state, self.sim_ns))
         self._deadline_pending = True
