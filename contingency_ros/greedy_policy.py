@@ -87,4 +87,4 @@ class GreedyQPolicy:
     def actions_into(self, obs: NDArray[np.float32], out: NDArray[np.int64]) -> None:
         """``out[:] = self(obs)`` without the checks and the copy, for the rollout engine's
         own float32 [B, obs] buffers (the same arithmetic, hence the same actions)."""
-        np.argmax(relu_mlp_forward(self.layers, obs), axis=1, out=out)
+        relu_mlp_forward(self.layers, obs).argmax(axis=1, out=out)
