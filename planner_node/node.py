@@ -142,7 +142,7 @@ class PlannerNode(LifecycleNode):
         self.planner.warm_up()
         for msg in (AccelStamped(), PlannerDecision(), PlannerPolicies()):
             serialize_message(msg)
-        import contingency_ros.checkpoint  # noqa: F401 - torch loads now, not at the first mirror
+        import contingency_ros.checkpoint  # noqa: F401 - safetensors now, not at the first mirror
 
     # ------------------------------------------------------------------------- policies
     def _apply(self, effects: Iterable[Problem | Log | Effect]) -> None:
