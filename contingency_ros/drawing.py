@@ -21,9 +21,10 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.collections import LineCollection, PolyCollection
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
-from matplotlib.patches import Patch, Polygon, Rectangle
+from matplotlib.patches import Circle, Patch, Polygon, Rectangle
 
 from .geometry import rectangle_corners
+from .occlusion import line_of_sight
 from .simulator import AGGRESSIVE, COOPERATIVE, SimState, Simulator
 
 EGO_COLOUR = "#1f5fbf"
@@ -32,6 +33,9 @@ BEHAVIOUR_NAME = {COOPERATIVE: "cooperative target", AGGRESSIVE: "aggressive tar
 ROAD_COLOUR = "#b8b8b8"
 ZONE_COLOUR = "#f7c98b"
 PATH_COLOUR = "#1f5fbf"
+OCCLUDER_COLOUR = "#5a5a5a"
+SEEN_COLOUR = "#17becf"
+UNSEEN_COLOUR = "#9467bd"
 DIVIDER_COLOUR = "#e8b400"
 
 
@@ -117,6 +121,45 @@ def _vehicle(ax: Axes, corners: np.ndarray, colour: str, zorder: float,
                          linewidth=linewidth, zorder=zorder))
 
 
+def _draw_sensing(ax: Axes, sim: Simulator, ex: float, ey: float,
+                  view: tuple[float, float, float, float],
+                  handles: list[Patch | Line2D]) -> None:
+    """The scenario's occluders, and which stretch of the oncoming lane's centre line the ego
+    at (ex, ey) sees (within the sensing range, in its line of sight); nothing where the
+    sensors see everything."""
+    cfg = sim.scenario.perception
+    if cfg.sensing_range_m is None and not cfg.occluders:
+        return
+    for k, occluder in enumerate(cfg.occluders):
+        ax.add_patch(Polygon(np.asarray(occluder.polygon_m)[:-1], closed=True,
+                             facecolor=OCCLUDER_COLOUR, edgecolor="black", linewidth=0.8,
+                             zorder=4))
+        if k == 0:
+            handles.append(Patch(facecolor=OCCLUDER_COLOUR, edgecolor="black",
+                                 label="occluder (" + ", ".join(
+                                     o.name for o in cfg.occluders) + ")"))
+    _, _, y_min, y_max = view
+    lane_x = sim.path.target_lane_x_m
+    ys = np.arange(y_min, y_max + 0.25, 0.25)
+    tx, ty = np.full((1, ys.size), lane_x), ys[None, :]
+    seen = line_of_sight(np.array([ex]), np.array([ey]), tx, ty,
+                         [o.polygon_m for o in cfg.occluders])[0]
+    if cfg.sensing_range_m is not None:
+        seen &= np.hypot(lane_x - ex, ys - ey) <= cfg.sensing_range_m
+        ax.add_patch(Circle((ex, ey), cfg.sensing_range_m, fill=False, edgecolor=SEEN_COLOUR,
+                            linestyle=(0, (3, 3)), linewidth=0.9, zorder=4))
+    for flag, colour, style in ((True, SEEN_COLOUR, "-"), (False, UNSEEN_COLOUR, ":")):
+        y = np.where(seen == flag, ys, np.nan)
+        ax.plot(np.full_like(y, lane_x), y, color=colour, linewidth=3.0, linestyle=style,
+                alpha=0.8, zorder=4.5)
+    handles.append(Line2D([], [], color=SEEN_COLOUR, linewidth=3.0,
+                          label="oncoming lane the ego sees" + (
+                              f" (range {cfg.sensing_range_m:g} m: dashed circle)"
+                              if cfg.sensing_range_m is not None else "")))
+    handles.append(Line2D([], [], color=UNSEEN_COLOUR, linewidth=3.0, linestyle=":",
+                          label="oncoming lane it cannot see"))
+
+
 def draw_scene(sim: Simulator, state: SimState, index: int = 0, ax: Axes | None = None,
                show_zone: bool = True, *,
                view: tuple[float, float, float, float] | None = None,
@@ -164,6 +207,7 @@ def draw_scene(sim: Simulator, state: SimState, index: int = 0, ax: Axes | None 
              EGO_COLOUR, zorder=5)
     handles.append(Patch(facecolor=EGO_COLOUR, edgecolor="black",
                          label=f"ego (s = {es:.1f} m, v = {state.ego_v_mps[index]:.1f} m/s)"))
+    _draw_sensing(ax, sim, float(ex[0]), float(ey[0]), view, handles)
 
     # Targets, heading south along the oncoming lane.
     d = state.target_d_m[index]

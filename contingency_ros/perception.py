@@ -1,8 +1,9 @@
 """The perception boundary: what the ego's sensors report, and nothing else.
 
 ``Perception`` turns the simulator's state into a ``PerceivedScene``: the ego's own state
-(exact: odometry) and, for every target within the sensing range, its position along its lane
-and its speed, each with Gaussian noise of the configured standard deviation
+(exact: odometry) and, for every target within the sensing range and in the ego's line of
+sight past the scenario's occluders (``occlusion.py``), its position along its lane and its
+speed, each with Gaussian noise of the configured standard deviation
 (``perception`` in the scenario YAML):
 
     d_obs = d + e_d,  e_d ~ N(0, sigma_d^2)        v_obs = max(0, v + e_v),  e_v ~ N(0, sigma_v^2)
@@ -15,8 +16,8 @@ same numbers; the policies' observation vector is computed from the perceived sc
 The variances a scene carries are what the sensor *states* (``reported_*_noise_std``, the true
 noise unless set): a world whose sensor is noisier than it says sets them lower.
 
-Noise draws do not depend on the sensing range (every target's noise is drawn, reported or
-not), so a range changes what is reported, never the other targets' readings.
+Noise draws do not depend on the sensing range or the occluders (every target's noise is drawn,
+reported or not), so they change what is reported, never the other targets' readings.
 """
 
 from __future__ import annotations
@@ -26,6 +27,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
+
+from .occlusion import line_of_sight
 
 if TYPE_CHECKING:
     # Not at run time: the scene types (``PerceivedScene``, decoded by every ROS node) need
@@ -114,6 +117,7 @@ class Perception:
                                              if cfg.reported_speed_noise_std_mps is None
                                              else cfg.reported_speed_noise_std_mps)
         self.sensing_range_m = cfg.sensing_range_m
+        self.occluders = tuple(o.polygon_m for o in cfg.occluders)
         self.path = sim.path
         from .observation import ObservationCodec
 
@@ -135,11 +139,14 @@ class Perception:
             d += rng.normal(0.0, 1.0, d.shape) * self.position_noise_std_m
             v = np.maximum(0.0, v + rng.normal(0.0, 1.0, v.shape) * self.speed_noise_std_mps)
         present = np.ones(d.shape, dtype=bool)
-        if self.sensing_range_m is not None:
+        if self.sensing_range_m is not None or self.occluders:
             ex, ey, _ = self.path.pose(state.ego_s_m)
             tx, ty = self.path.target_centre(state.target_d_m.reshape(-1))
-            dist = np.hypot(tx.reshape(d.shape) - ex[:, None], ty.reshape(d.shape) - ey[:, None])
-            present = dist <= self.sensing_range_m
+            tx, ty = tx.reshape(d.shape), ty.reshape(d.shape)
+            if self.sensing_range_m is not None:
+                present = np.hypot(tx - ex[:, None], ty - ey[:, None]) <= self.sensing_range_m
+            if self.occluders:
+                present &= line_of_sight(ex, ey, tx, ty, self.occluders)
         return d, v, present
 
     def sense(self, state: SimState, rng: np.random.Generator | None, episode: int = 0,

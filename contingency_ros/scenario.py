@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TypeVar
 
+import numpy as np
 import yaml
 
 DEFAULT_SCENARIO_PATH = Path(__file__).with_name("scenarios") / "left_turn.yaml"
@@ -122,10 +123,20 @@ class Observation:
 
 
 @dataclass(frozen=True)
+class Occluder:
+    """A static obstacle to the sensors' line of sight (a building, a parked truck): a closed
+    polygon in the ``map`` frame, x east and y north in metres, the intersection centred on the
+    origin; its last vertex repeats its first (``occlusion.py``)."""
+
+    name: str = field()
+    polygon_m: tuple[tuple[float, ...], ...] = field()
+
+
+@dataclass(frozen=True)
 class PerceptionConfig:
     """What the ego's sensors report (``perception.Perception``): each target's position along
     its lane and its speed, with Gaussian noise; targets farther than the sensing range from the
-    ego are not reported (None: no limit)."""
+    ego (None: no limit), or behind an occluder, are not reported."""
 
     position_noise_std_m: float = field(metadata=_GE0)
     speed_noise_std_mps: float = field(metadata=_GE0)
@@ -134,6 +145,7 @@ class PerceptionConfig:
     # the true noise above. A sensor noisier than it says sets these below the true values.
     reported_position_noise_std_m: float | None = field(metadata=_GE0)
     reported_speed_noise_std_mps: float | None = field(metadata=_GE0)
+    occluders: tuple[Occluder, ...] = field()
 
 
 BELIEF_UPDATES = ("likelihood", "consistency")
@@ -256,6 +268,35 @@ def _check_cross_fields(s: Scenario) -> None:
     if s.observation.targets_observed > s.targets.count:
         raise bad("observation.targets_observed", s.observation.targets_observed,
                   f"must be <= targets.count = {s.targets.count}")
+    _check_occluders(s)
+
+
+def _check_occluders(s: Scenario) -> None:
+    """Each occluder a simple closed polygon that leaves the ego's path free."""
+    from .geometry import EgoPath
+    from .occlusion import inside, polygon_problem
+
+    path = EgoPath.from_scenario(s)
+    s_m = np.append(np.arange(0.0, path.goal_s_m, 0.25), path.goal_s_m)   # every 0.25 m
+    px, py, _ = path.pose(s_m)
+    names = [o.name for o in s.perception.occluders]
+    for i, occluder in enumerate(s.perception.occluders):
+        name = f"perception.occluders[{i}].polygon_m"
+        polygon = [list(v) for v in occluder.polygon_m]
+        problem = polygon_problem(occluder.polygon_m)
+        if problem is not None:
+            raise ScenarioError(f"scenario field '{name}' = {polygon!r}: {problem}")
+        covered = inside(px, py, occluder.polygon_m)
+        if covered[0]:
+            raise ScenarioError(f"scenario field '{name}' = {polygon!r}: covers the ego's "
+                                f"start ({px[0]:g}, {py[0]:g})")
+        if covered.any():
+            k = int(np.argmax(covered))
+            raise ScenarioError(f"scenario field '{name}' = {polygon!r}: covers the ego's "
+                                f"path at s = {s_m[k]:.2f} m ({px[k]:.2f}, {py[k]:.2f})")
+        if occluder.name in names[:i]:
+            raise ScenarioError(f"scenario field 'perception.occluders[{i}].name' = "
+                                f"{occluder.name!r}: another occluder has that name")
 
 
 def _to_plain(obj: Any) -> Any:

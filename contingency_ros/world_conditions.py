@@ -46,10 +46,29 @@ WORLD_CONDITIONS = (
 )
 SUMO_CONDITION = WorldCondition("sumo", "Eclipse SUMO's drivers (world: sumo)", (), "sumo")
 
+OCCLUDED_CORNER_POLYGON_M = ((0.3, 6.0), (2.8, 6.0), (2.8, 16.0), (0.3, 16.0), (0.3, 6.0))
+"""A truck stopped in the north road's northbound lane just beyond the junction (x 0.3–2.8 m,
+y 6–16 m in ``map``): from the ego's approach it hides the oncoming lane beyond a few tens of
+metres (docs/scenario.md draws it)."""
+
+SENSING_CONDITIONS = (
+    *(WorldCondition(f"sensing_{r}", f"sensing range {r} m (model: unlimited)",
+                     (f"perception.sensing_range_m={r}",)) for r in (25, 40, 60)),
+    WorldCondition("occluded_corner", "an occluded corner: a truck beyond the junction "
+                   "(x 0.3–2.8 m, y 6–16 m)",
+                   ("perception.occluders=[{name: truck, polygon_m: "
+                    f"{[list(v) for v in OCCLUDED_CORNER_POLYGON_M]}}}]",)),
+)
+"""What the sensors cannot see (docs/results.md, "Traffic the car cannot see"): world-only, like
+the conditions above; the planner and the policies are not told of the range or the occluder."""
+
+GROUPS = {"worlds": (*WORLD_CONDITIONS, SUMO_CONDITION), "sensing": SENSING_CONDITIONS}
+
 
 def by_name(name: str) -> WorldCondition:
-    for c in (*WORLD_CONDITIONS, SUMO_CONDITION):
+    every = [c for group in GROUPS.values() for c in group]
+    for c in every:
         if c.name == name:
             return c
-    known = ", ".join(c.name for c in (*WORLD_CONDITIONS, SUMO_CONDITION))
+    known = ", ".join(c.name for c in every)
     raise ValueError(f"unknown world condition '{name}'; known: {known}")

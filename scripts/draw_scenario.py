@@ -2,8 +2,10 @@
 """Draw the left-turn scenario and refresh the numbers of docs/scenario.md from the code.
 
 Writes ``docs/img/intersection.png`` (a seeded scene with mixed behaviours at t = 0, the same
-episode a few decisions later, and the ego's s-d conflict table), prints the derived numbers as
-a Markdown table, and rewrites in ``docs/scenario.md``
+episode a few decisions later, and the ego's s-d conflict table) and ``docs/img/sensing.png``
+(the same scenes with the occluded corner of ``world_conditions``, and at t = 0 with a 40 m
+sensing range: the occluder and the stretch of the oncoming lane the ego sees), prints the
+derived numbers as a Markdown table, and rewrites in ``docs/scenario.md``
 
 * the block between ``<!-- derived:begin -->`` and ``<!-- derived:end -->`` (derived numbers),
 * the value cell of every table row that starts with a dotted YAML key, e.g.
@@ -29,13 +31,20 @@ import numpy as np
 
 from contingency_ros.drawing import draw_conflict_table, draw_scene, new_figure, save_figure
 from contingency_ros.episodes import Summary, run_hcontrol, run_policy
-from contingency_ros.scenario import DEFAULT_SCENARIO_PATH, Scenario, load_scenario
+from contingency_ros.scenario import (
+    DEFAULT_SCENARIO_PATH,
+    Scenario,
+    load_scenario,
+    parse_overrides,
+)
 from contingency_ros.scripted import GapAcceptancePolicy, StopBeforeConflictPolicy, go_policy
 from contingency_ros.simulator import SimState, Simulator
+from contingency_ros.world_conditions import SENSING_CONDITIONS, by_name
 
 REPO = Path(__file__).resolve().parents[1]
 DOC = REPO / "docs" / "scenario.md"
 PICTURE = REPO / "docs" / "img" / "intersection.png"
+SENSING_PICTURE = REPO / "docs" / "img" / "sensing.png"
 BEGIN, END = "<!-- derived:begin -->", "<!-- derived:end -->"
 ROW = re.compile(r"^\| `(?P<key>[a-z0-9_.]+)` \| (?P<value>[^|]*?) \|")
 
@@ -255,6 +264,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=4, help="first seed tried for the scene")
     ap.add_argument("--later", type=int, default=6, help="decisions to the second scene")
     ap.add_argument("--out", type=Path, default=PICTURE)
+    ap.add_argument("--sensing-out", type=Path, default=SENSING_PICTURE)
     ap.add_argument("--doc", type=Path, default=DOC)
     ap.add_argument("--check", action="store_true",
                     help="change nothing and draw nothing: print the derived block, exit 1 "
@@ -305,7 +315,28 @@ def main(argv: list[str] | None = None) -> int:
                      f"{scenario.vehicles.length_m:g} × {scenario.vehicles.width_m:g} m, "
                      f"turn radius {scenario.geometry.turn_radius_m:g} m)", fontsize=12)
         print(f"wrote {save_figure(fig, args.out)}", file=sys.stderr)
+        print(f"wrote {draw_sensing(scenario, initial, history, args.sensing_out)}",
+              file=sys.stderr)
     return status
+
+
+def draw_sensing(scenario: Scenario, initial: SimState, history: list[SimState],
+                 out: Path) -> Path:
+    """The scenes of the main figure seen through the occluded corner, and at t = 0 with a
+    40 m sensing range."""
+    corner = by_name("occluded_corner")
+    ranged = next(c for c in SENSING_CONDITIONS if c.name == "sensing_40")
+    occluded = Simulator(scenario.replace(**parse_overrides(corner.world_overrides)))
+    limited = Simulator(scenario.replace(**parse_overrides(ranged.world_overrides)))
+    later = history[-1]
+    t_later = float(later.decision_index[0]) * scenario.timing.decision_dt_s
+    fig, (a0, a1, a2) = new_figure(3, width_in=17.0, height_in=10.0)
+    draw_scene(occluded, initial, ax=a0, title="occluded corner: t = 0 s")
+    draw_scene(occluded, later, ax=a1, title=f"the same, t = {t_later:g} s")
+    draw_scene(limited, initial, ax=a2, title="sensing range 40 m: t = 0 s")
+    fig.suptitle("What the ego's sensors cannot see (the targets are drawn where they are)",
+                 fontsize=12)
+    return save_figure(fig, out)
 
 
 if __name__ == "__main__":

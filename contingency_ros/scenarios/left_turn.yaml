@@ -66,6 +66,7 @@ perception:                              # what the ego's sensors report of each
   sensing_range_m: null                  # targets farther from the ego are not reported (null = no limit)
   reported_position_noise_std_m: null    # the noise the reports state (their variances); null = the true noise
   reported_speed_noise_std_mps: null     # ... a sensor noisier than it says has these below the true values
+  occluders: []                          # static obstacles to the line of sight: [{name, polygon_m: [[x, y], ..., first]}]
 
 belief:                                  # p(b_i | tau) and the estimate of what is not perceived
   update: likelihood                     # likelihood: Bayes with the sensor model; consistency: the paper's epsilon_v filter
