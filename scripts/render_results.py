@@ -33,7 +33,12 @@ from contingency_ros.evaluation import (
     canonical_result,
 )
 from contingency_ros.scenario import load_scenario
-from contingency_ros.world_conditions import SUMO_CONDITION, WORLD_CONDITIONS
+from contingency_ros.world_conditions import (
+    SENSING_CONDITIONS,
+    SUMO_CONDITION,
+    WORLD_CONDITIONS,
+    WorldCondition,
+)
 
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "docs" / "results"
@@ -49,9 +54,13 @@ H = "hcontrol_rbinit"       # the paper's pair (pi*, pi1 + init.): what the vari
 PROJECT = HCONTROL_RBINIT_PI2   # the project's H-control + init.: both contingency policies
 DEPLOYABLE = (*CONTROLLERS, PI2_RBINIT, HCONTROL_RBINIT_PI2)  # all but the privileged ablation
 # The world tables also hold the time-margin baseline where scripts/evaluate_worlds.py
-# --controllers time_margin wrote it (on the same episodes: their digests are checked).
-WORLD_BASELINES = "worlds_time_margin"
+# --controllers time_margin wrote it into <group>_time_margin (on the same episodes: their
+# digests are checked).
 WORLD_DEPLOYABLE = (*DEPLOYABLE, TIME_MARGIN)
+WORLD_GROUPS: dict[str, tuple[WorldCondition, ...]] = {"worlds": WORLD_CONDITIONS,
+                                                        "sensing": SENSING_CONDITIONS}
+# The sensing targets hold for ranges of 30-60 m and the occluded corner.
+SENSING_TARGET_MIN_RANGE_M = 30.0
 
 # Generalisation conditions: (JSON file, what changes).
 CONDITIONS = (
@@ -365,19 +374,21 @@ def _world_row(result: dict[str, Any], order: tuple[str, ...],
     return cells, safest, best
 
 
-def load_world(name: str) -> dict[str, Any]:
-    """A world condition's results, with the baseline's from ``WORLD_BASELINES`` merged in
-    where that file exists (it must have driven the same initial states in every run)."""
-    result = load(f"worlds/{name}")
-    if not exists(f"{WORLD_BASELINES}/{name}"):
+def load_world(name: str, group: str = "worlds") -> dict[str, Any]:
+    """A condition's results from ``group``, with the baseline's from ``<group>_time_margin``
+    merged in where that file exists (it must have driven the same initial states in every
+    run)."""
+    result = load(f"{group}/{name}")
+    baselines = f"{group}_time_margin"
+    if not exists(f"{baselines}/{name}"):
         return result
-    extra = load(f"{WORLD_BASELINES}/{name}")
+    extra = load(f"{baselines}/{name}")
     for run, r in extra["runs"].items():
         ours = result["runs"][run]["controllers"]
         want = ours[PROJECT].get("initial_states_sha256")
         for c, entry in r["controllers"].items():
             if want is not None and entry.get("initial_states_sha256") != want:
-                raise SystemExit(f"render_results: {WORLD_BASELINES}/{name}.json, {run}, {c}: "
+                raise SystemExit(f"render_results: {baselines}/{name}.json, {run}, {c}: "
                                  "not the episodes of the world's table; evaluate it again")
             ours[c] = entry
     result["aggregate"].update({c: v for c, v in extra["aggregate"].items()
@@ -403,13 +414,77 @@ def worlds(_: str) -> str:
     return "\n".join(rows)
 
 
-def worlds_per_run(_: str) -> str:
+def _sensing_range_m(c: WorldCondition) -> float | None:
+    for o in c.world_overrides:
+        key, _, value = o.partition("=")
+        if key == "perception.sensing_range_m":
+            return float(value)
+    return None
+
+
+def _safest_in_every_run(result: dict[str, Any]) -> list[str]:
+    """The runs in which some deployable controller succeeds more often than the project's."""
+    beaten = []
+    for run, r in result["runs"].items():
+        e = r["controllers"]
+        mine = e[PROJECT]["success_rate"]
+        if any(e[c]["success_rate"] > mine for c in WORLD_DEPLOYABLE if c in e and c != PROJECT):
+            beaten.append(run)
+    return beaten
+
+
+def sensing(_: str) -> str:
+    """Sensing ranges and the occluded corner, with their targets: the project's H-control the
+    safest deployable controller in every run, >= 0.98 mean and >= 0.97 in every run, for
+    ranges of 30-60 m and the occluded corner."""
+    rows = [f"| what the sensors cannot see (the model is not told) | "
+            f"{' | '.join(SHORT[c] for c in WORLD_DEPLOYABLE)} | the safest | lowest run of "
+            f"{SHORT[PROJECT]} | target: the safest in every run, ≥ 0.98 mean, ≥ 0.97 every "
+            "run |", "|---|" + "---|" * len(WORLD_DEPLOYABLE) + "---|---|---|"]
+    for c in SENSING_CONDITIONS:
+        result = load_world(c.name, "sensing")
+        cells, safest, _ = _world_row(result, WORLD_DEPLOYABLE)
+        mine = result["aggregate"][PROJECT]["success_rate"]["mean"]
+        runs = per_run(result, PROJECT)
+        lowest = min(runs)
+        r = _sensing_range_m(c)
+        if r is not None and r < SENSING_TARGET_MIN_RANGE_M:
+            verdict = f"– (below {SENSING_TARGET_MIN_RANGE_M:g} m)"
+        else:
+            beaten = _safest_in_every_run(result)
+            ok = not beaten and mine >= 0.98 and lowest >= 0.97
+            verdict = "yes" if ok else "**no**" + (
+                f" (not the safest in {', '.join(beaten)})" if beaten else "")
+        rows.append(f"| {c.label} | " + " | ".join(cells) + f" | {safest} | {f3(lowest)} | "
+                    f"{verdict} |")
+    rows += ["", footer("sensing/<condition>", load(f"sensing/{SENSING_CONDITIONS[0].name}"))]
+    return "\n".join(rows)
+
+
+def sensing_failures(_: str) -> str:
+    """How the project's H-control fails in each sensing condition: collisions and timeouts,
+    the lowest and highest run."""
+    rows = [f"| condition | {SHORT[PROJECT]}: collisions (lowest–highest run) | timeouts |",
+            "|---|---|---|"]
+    for c in SENSING_CONDITIONS:
+        result = load_world(c.name, "sensing")
+        cells = []
+        for key in ("collision_rate", "timeout_rate"):
+            v = per_run(result, PROJECT, key)
+            cells.append(f"{f3(min(v))}–{f3(max(v))}")
+        rows.append(f"| {c.name} | " + " | ".join(cells) + " |")
+    return "\n".join(rows)
+
+
+def worlds_per_run(group: str) -> str:
     """Per run: the project's H-control against the run's safest single policy."""
-    first = load(f"worlds/{WORLD_CONDITIONS[0].name}")
+    conditions = WORLD_GROUPS[group]
+    first = load(f"{group}/{conditions[0].name}")
     runs = list(first["runs"])
-    rows = [f"| world | {' | '.join(runs)} |", "|---" * (len(runs) + 1) + "|"]
-    for c in WORLD_CONDITIONS:
-        result = load(f"worlds/{c.name}")
+    rows = [f"| {'world' if group == 'worlds' else 'condition'} | {' | '.join(runs)} |",
+            "|---" * (len(runs) + 1) + "|"]
+    for c in conditions:
+        result = load(f"{group}/{c.name}")
         cells = []
         for run in runs:
             v = result["runs"][run]["controllers"][PROJECT]["success_rate"]
@@ -557,7 +632,10 @@ BLOCKS: dict[str, tuple[Callable[[str], str], str]] = {
     "selection": (selection, ""),
     "deviations": (deviations, ""),
     "worlds": (worlds, ""),
-    "worlds_per_run": (worlds_per_run, ""),
+    "worlds_per_run": (worlds_per_run, "worlds"),
+    "sensing": (sensing, ""),
+    "sensing_per_run": (worlds_per_run, "sensing"),
+    "sensing_failures": (sensing_failures, ""),
     "sumo": (sumo, ""),
     "baselines": (baselines, "baselines"),
     "baselines_targets": (baselines_targets, "baselines"),

@@ -33,6 +33,9 @@ ev slower_targets "${runs[@]}" --privileged --set targets.desired_speed_min_mps=
 .venv/bin/python scripts/evaluate_worlds.py
 # The time-margin rule on the same episodes of every world (added to those tables).
 .venv/bin/python scripts/evaluate_worlds.py --controllers time_margin --out docs/results/worlds_time_margin
+# What the sensors cannot see: ranges and the occluded corner (docs/results/sensing/; ~10 min).
+.venv/bin/python scripts/evaluate_worlds.py --group sensing
+.venv/bin/python scripts/evaluate_worlds.py --group sensing --controllers time_margin --out docs/results/sensing_time_margin
 # Success against compute: the baselines and H-control (docs/results/baselines*.json, docs/img/;
 # about 8 and 14 minutes).
 .venv/bin/python bench/baselines.py
