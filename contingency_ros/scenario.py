@@ -200,8 +200,14 @@ class Scenario:
         return _to_plain(self)
 
     def digest(self) -> str:
-        """SHA-256 of the canonical JSON of every value: what a checkpoint was trained on."""
-        text = json.dumps(self.to_dict(), sort_keys=True, separators=(",", ":"))
+        """SHA-256 of the canonical JSON of every value (a field added to the schema later is
+        left out while it holds its neutral value, ``_NEUTRAL``: a scenario that does not use
+        it keeps the digest its results were written with)."""
+        data = self.to_dict()
+        for section, key, neutral in _NEUTRAL:
+            if data[section][key] == neutral:
+                del data[section][key]
+        text = json.dumps(data, sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(text.encode()).hexdigest()
 
     def policy_digest(self) -> str:
@@ -229,6 +235,8 @@ class Scenario:
 
 
 _NOT_TRAINED_ON = ("traffic", "perception", "belief", "planner")
+# Fields added after results were published, and the value that changes nothing.
+_NEUTRAL: tuple[tuple[str, str, Any], ...] = (("perception", "occluders", []),)
 
 
 def _check_cross_fields(s: Scenario) -> None:

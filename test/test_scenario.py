@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import copy
+import hashlib
+import json
 import re
 from collections.abc import Callable
 from pathlib import Path
@@ -111,6 +113,17 @@ def test_digest_is_stable(tmp_path: Path, scenario: Scenario) -> None:
     path = tmp_path / "reordered.yaml"
     path.write_text(yaml.safe_dump(reordered, sort_keys=False))
     assert load_scenario(path).digest() == digest
+
+
+def test_no_occluder_keeps_the_digest_of_a_scenario_without_the_field(scenario: Scenario) -> None:
+    """``perception.occluders`` came after results were written: empty, it leaves the digest
+    as it was; any occluder changes it."""
+    data = scenario.to_dict()
+    del data["perception"]["occluders"]
+    text = json.dumps(data, sort_keys=True, separators=(",", ":"))
+    assert scenario.digest() == hashlib.sha256(text.encode()).hexdigest()
+    truck = [{"name": "t", "polygon_m": [[5, 5], [6, 5], [6, 6], [5, 6], [5, 5]]}]
+    assert scenario.replace(**{"perception.occluders": truck}).digest() != scenario.digest()
 
 
 @pytest.mark.parametrize("dotted", ["vehicles.length_m", "targets.count",
