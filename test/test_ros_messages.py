@@ -54,6 +54,7 @@ from contingency_ros.ros.topics import Label, LabelError
 from contingency_ros.scenario import load_scenario
 from contingency_ros.scripted import SafeFallbackPolicy
 from contingency_ros.simulator import SimState, Simulator
+from contingency_ros.world_conditions import OCCLUDED_CORNER_POLYGON_M, by_name
 from contingency_testing.stack import write_checkpoints
 
 REPO = Path(__file__).resolve().parents[1]
@@ -333,6 +334,16 @@ def test_odometry_and_markers_never_reveal_behaviour(sim: Simulator) -> None:
     a, b = builder.message(state, 7), builder.message(flipped, 7)
     assert len(a.markers) == 3 + state.target_count
     assert a == b
+
+
+def test_markers_outline_the_worlds_occluders() -> None:
+    sim = Simulator(load_scenario(None, by_name("occluded_corner").world_overrides))
+    state = episode_initial_state(sim, 0, 3)
+    markers = MarkerBuilder(sim).message(state, 7).markers
+    (truck,) = [m for m in markers if m.ns == "occluders"]
+    assert truck.header.frame_id == "map" and truck.type == truck.LINE_STRIP
+    assert [(p.x, p.y) for p in truck.points] == list(OCCLUDED_CORNER_POLYGON_M)
+    assert len(markers) == 4 + state.target_count
 
 
 def test_safe_fallback_stops_before_the_zone_and_clears_it_when_committed(

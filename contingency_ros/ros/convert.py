@@ -525,10 +525,12 @@ _APPROACHING_COLOUR = ColorRGBA(r=1.0, g=0.6, b=0.0, a=1.0)
 _PAST_COLOUR = ColorRGBA(r=0.5, g=0.5, b=0.5, a=0.6)
 _ROAD_COLOUR = ColorRGBA(r=0.9, g=0.9, b=0.9, a=1.0)
 _PATH_COLOUR = ColorRGBA(r=0.1, g=0.4, b=1.0, a=0.5)
+_OCCLUDER_COLOUR = ColorRGBA(r=0.35, g=0.35, b=0.35, a=1.0)
 
 
 class MarkerBuilder:
-    """The scene as markers: ego, targets, road edges and the ego's path. Targets are coloured
+    """The scene as markers: ego, targets, road edges, the ego's path and the world's occluders
+    (outlines in ``map``, namespace ``occluders``). Targets are coloured
     by where they are (approaching the conflict zone, or past it), never by behaviour.
 
     The road edges and the path are in ``map``; each box is in its vehicle's own frame
@@ -561,6 +563,16 @@ class MarkerBuilder:
         self._path.scale.x = 0.1
         self._path.pose.orientation.w = 1.0
         self._road.header.frame_id = self._path.header.frame_id = MAP_FRAME
+        # The world's occluders (``perception.occluders``), outlined in ``map``.
+        self._occluders = []
+        for k, occluder in enumerate(sc.perception.occluders):
+            m = Marker(ns="occluders", id=k, type=Marker.LINE_STRIP, action=Marker.ADD,
+                       color=_OCCLUDER_COLOUR,
+                       points=[Point(x=float(x), y=float(y)) for x, y in occluder.polygon_m])
+            m.scale.x = 0.2
+            m.pose.orientation.w = 1.0
+            m.header.frame_id = MAP_FRAME
+            self._occluders.append(m)
 
     def _box(self, ns: str, ident: int, frame: FramePose, colour: ColorRGBA) -> Marker:
         """A vehicle's box in its own frame: 1.5 m tall, standing on the frame's origin."""
@@ -573,7 +585,7 @@ class MarkerBuilder:
 
     def message(self, state: SimState, stamp_ns: int) -> MarkerArray:
         stamp = time_msg(stamp_ns)
-        markers = [self._road, self._path,
+        markers = [self._road, self._path, *self._occluders,
                    self._box("ego", 0, self.frames.ego_pose(state), _EGO_COLOUR)]
         d = state.target_d_m[0]
         for i, frame in enumerate(self.frames.target_poses(state)):
