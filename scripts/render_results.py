@@ -261,7 +261,7 @@ def generalisation(_: str) -> str:
             "|---|" + "---|" * len(order) + "---|---|"]
     for name, what in CONDITIONS:
         result = load(name)
-        cells, safest, _ = _world_row(result, order, DEPLOYABLE)
+        cells, safest, _best = _world_row(result, order, DEPLOYABLE)
         runs_ok = sum(1 for run in result["runs"]
                       if result["runs"][run]["controllers"][PROJECT]["success_rate"]
                       >= safest_single(result, run)[1])
@@ -443,7 +443,7 @@ def sensing(_: str) -> str:
             "run |", "|---|" + "---|" * len(WORLD_DEPLOYABLE) + "---|---|---|"]
     for c in SENSING_CONDITIONS:
         result = load_world(c.name, "sensing")
-        cells, safest, _ = _world_row(result, WORLD_DEPLOYABLE)
+        cells, safest, _best = _world_row(result, WORLD_DEPLOYABLE)
         mine = result["aggregate"][PROJECT]["success_rate"]["mean"]
         runs = per_run(result, PROJECT)
         lowest = min(runs)
@@ -504,7 +504,7 @@ def sumo(_: str) -> str:
     agg = result["aggregate"]
     rows = ["| Controller | Success rate | Average score | collisions | timeouts | per run |",
             "|---|---|---|---|---|---|"]
-    _, safest, best = _world_row(result, order)
+    _cells, safest, best = _world_row(result, order)
     for c in order:
         if c not in agg:
             continue

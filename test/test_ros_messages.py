@@ -460,7 +460,8 @@ def test_runtime_docs_topic_table_names_the_types_the_code_uses() -> None:
             **{f"/policy/<name>/{leaf}": t for leaf, t in topics.POLICY_TYPES.items()}}
     assert {t: row["type"] for t, row in table.items()} == code
     assert table[topics.DECISION]["publishers"] == ("planner_node",)
-    assert "planner_node" not in table[topics.GROUND_TRUTH]["subscribers"]
+    subscribers = table[topics.GROUND_TRUTH]["subscribers"]
+    assert isinstance(subscribers, tuple) and "planner_node" not in subscribers
     # Every contingency_msgs type of the table is one of the interface package's messages.
     msgs = {p.stem for p in (REPO / "contingency_msgs" / "msg").glob("*.msg")}
     for row in table.values():
