@@ -62,7 +62,7 @@ from contingency_ros.evaluation import (  # noqa: E402
     canonical_result,
     evaluate_run,
 )
-from contingency_ros.scenario import load_scenario  # noqa: E402
+from contingency_ros.scenario import ScenarioError, load_scenario  # noqa: E402
 from contingency_ros.worlds.base import WORLDS  # noqa: E402
 
 HCONTROL_RBINIT = "hcontrol_rbinit"
@@ -131,6 +131,11 @@ def main() -> int:
                     help="the world the episodes drive in (default packaged; sumo: Eclipse "
                          "SUMO's drivers, the sumo extra), the planner's model staying the "
                          "packaged scenario, as contingency-eval --world")
+    ap.add_argument("--set", dest="overrides", action="append", default=[],
+                    metavar="FIELD=VALUE",
+                    help="change the scenario of the world and the model (as contingency-eval "
+                         "--set), e.g. perception.speed_noise_std_mps=0.5: then --json and "
+                         "--figure are required")
     ap.add_argument("--models", type=Path, default=REPO / "models")
     ap.add_argument("--json", type=Path, help="default docs/results/baselines.json "
                     "(--world sumo: baselines_sumo.json)")
@@ -139,19 +144,27 @@ def main() -> int:
     ap.add_argument("--redraw", action="store_true",
                     help="only draw --figure again from the rows of an existing --json")
     args = ap.parse_args()
+    if args.overrides and not (args.json and args.figure):
+        ap.error("--set changes the scenario: name the results with --json and --figure")
+    try:
+        scenario = load_scenario(None, args.overrides)
+    except ScenarioError as exc:
+        ap.error(str(exc))
     suffix = "" if args.world == "packaged" else f"_{args.world}"
     args.json = args.json or REPO / "docs" / "results" / f"baselines{suffix}.json"
     args.figure = args.figure or REPO / "docs" / "img" / f"baselines{suffix}.png"
     if args.redraw:
         saved = canonical_result(json.loads(args.json.read_text()))
-        draw(saved["rows"], args.figure, saved.get("world", "packaged"))
+        draw(saved["rows"], args.figure, saved.get("world", "packaged"),
+             saved.get("overrides", []))
         return 0
     if len(args.pomcp_configs) != len(args.pomcp_sims):
         ap.error("give one --pomcp-configs per --pomcp-sims")
     if min(args.pomcp_sims) < 1 or min(args.pomcp_configs) < 1 or args.configs < 1:
         ap.error("budgets and configuration counts must be positive")
     seeds = tuple(args.seeds)
-    base = EvalSpec(load_scenario(None), args.models, seeds, args.configs, world=args.world)
+    base = EvalSpec(scenario, args.models, seeds, args.configs, world=args.world,
+                    allow_other_scenario=bool(args.overrides))
     default_m = base.scenario.planner.samples
     rows = [Row("time margin (rule)", TIME_MARGIN, args.configs)]
     rows += [Row(f"POMCP {k} sims/decision", POMCP, n, pomcp=PomcpParams(num_sims=k))
@@ -202,7 +215,8 @@ def main() -> int:
               f"{e['collision_rate']:.3f} | {e['timeout_rate']:.3f} | {score} | "
               f"{e['decision_cpu_ms_p50']:.2f} | {e['decision_cpu_ms_p99']:.2f} | "
               f"{e['decision_ms_p50']:.2f} | {e['decision_ms_p99']:.2f} | {same} |")
-    result = {"world": args.world, "seeds": list(seeds), "configs_per_seed": args.configs,
+    result = {"world": args.world, "overrides": list(args.overrides), "seeds": list(seeds),
+              "configs_per_seed": args.configs,
               "scenario_sha256": base.scenario.digest(), "models": _repository_path(args.models),
               "elapsed_s": round(time.perf_counter() - t0, 1),
               "load_average_before_after": [round(load_before[0], 2),
@@ -210,7 +224,7 @@ def main() -> int:
               "rows": entries}
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps(result, indent=2) + "\n")
-    draw(entries, args.figure, args.world)
+    draw(entries, args.figure, args.world, args.overrides)
     print(f"\nwrote {args.json} and {args.figure}")
     print(json.dumps({"elapsed_s": result["elapsed_s"],
                       **{e["label"]: [e["success_rate"], round(e["decision_cpu_ms_p50"], 3)]
@@ -218,7 +232,8 @@ def main() -> int:
     return 0
 
 
-def draw(entries: list[dict[str, Any]], path: Path, world: str) -> None:
+def draw(entries: list[dict[str, Any]], path: Path, world: str,
+         overrides: list[str] | None = None) -> None:
     """Success rate against p50 CPU time per decision (log x), one series per family."""
     import matplotlib
 
@@ -254,8 +269,9 @@ def draw(entries: list[dict[str, Any]], path: Path, world: str) -> None:
     ax.set_ylabel("success rate")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8, loc="lower left")
-    ax.set_title(f"Success against compute ({world} world; same episodes; POMCP rows on a "
-                 "prefix, n episodes)", fontsize=9)
+    changed = f", {', '.join(overrides)}" if overrides else ""
+    ax.set_title(f"Success against compute ({world} world{changed}; same episodes; POMCP rows "
+                 "on a prefix, n episodes)", fontsize=9)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=120)
