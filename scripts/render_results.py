@@ -554,7 +554,11 @@ def baselines(name: str) -> str:
                     f"{f3(r['avg_score'])} | {r['decision_cpu_ms_p50']:.2f} | "
                     f"{r['decision_cpu_ms_p99']:.2f} |")
     seeds = ", ".join(map(str, result["seeds"]))
-    rows += ["", f"Evaluation seeds {seeds} × {result['configs_per_seed']} configurations "
+    changed = result.get("overrides") or []
+    scenario = (" with " + ", ".join(f"`{o}`" for o in changed) + " (the world and the model)"
+                if changed else "")
+    rows += ["", f"Evaluation seeds {seeds} × {result['configs_per_seed']} configurations"
+             f"{scenario} "
              f"(POMCP on the first episodes of them, the count in its row), models "
              f"`{result['models']}`; `docs/results/{name}.json`, "
              f"{result['elapsed_s']} s of wall time (load average "
@@ -641,6 +645,8 @@ BLOCKS: dict[str, tuple[Callable[[str], str], str]] = {
     "baselines_targets": (baselines_targets, "baselines"),
     "baselines_sumo": (baselines, "baselines_sumo"),
     "baselines_sumo_targets": (baselines_targets, "baselines_sumo"),
+    "baselines_noise": (baselines, "baselines_noise"),
+    "baselines_noise_targets": (baselines_targets, "baselines_noise"),
 }
 
 _BLOCK = re.compile(r"(<!-- BEGIN (\w+) -->\n)(.*?)(<!-- END \2 -->)", re.S)
