@@ -496,29 +496,34 @@ ECHOES: list[tuple[str, str, bool, Any]] = [
 ]
 
 
+ECHO_BATCH = 4     # echo processes at a time: eleven at once on two cores starve each other
+
+
 def test_ros2_topic_echo_decodes_the_topics(run_stack: RunStack) -> None:
     run_stack.ensure_driving()
-    procs = {}
-    for topic, msg_type, latched, _ in ECHOES:
-        # The type given and --no-daemon: no lookup in a graph still being discovered.
-        qos = ["--qos-durability", "transient_local", "--qos-reliability", "reliable"] if latched \
-            else []
-        procs[topic] = Proc([run_stack.tools.ros2, "topic", "echo", "--once", "--no-daemon", "-f",
-                             "--no-lost-messages",
-                             *qos, topic, msg_type],
-                            run_stack.env, run_stack.tmp / "echo" / f"{topic.strip('/')}.log")
     failures = []
-    for topic, _, _, check in ECHOES:
-        p = procs[topic]
-        code = p.wait(60.0)
-        text = p.text
-        try:
-            doc = next(d for d in yaml.safe_load_all(text) if isinstance(d, dict))
-            ok = code == 0 and bool(check(doc))
-        except (StopIteration, yaml.YAMLError, KeyError, TypeError, ValueError) as exc:
-            ok, text = False, f"{exc!r}\n{text}"
-        if not ok:
-            failures.append(f"{topic} (exit {code}):\n{text[:3000]}")
+    for first in range(0, len(ECHOES), ECHO_BATCH):
+        batch = ECHOES[first:first + ECHO_BATCH]
+        procs = {}
+        for topic, msg_type, latched, _ in batch:
+            # The type given and --no-daemon: no lookup in a graph still being discovered.
+            qos = ["--qos-durability", "transient_local", "--qos-reliability", "reliable"] \
+                if latched else []
+            procs[topic] = Proc([run_stack.tools.ros2, "topic", "echo", "--once", "--no-daemon",
+                                 "-f", "--no-lost-messages", *qos, topic, msg_type],
+                                run_stack.env,
+                                run_stack.tmp / "echo" / f"{topic.strip('/')}.log")
+        for topic, _, _, check in batch:
+            p = procs[topic]
+            code = p.wait(60.0)
+            text = p.text
+            try:
+                doc = next(d for d in yaml.safe_load_all(text) if isinstance(d, dict))
+                ok = code == 0 and bool(check(doc))
+            except (StopIteration, yaml.YAMLError, KeyError, TypeError, ValueError) as exc:
+                ok, text = False, f"{exc!r}\n{text}"
+            if not ok:
+                failures.append(f"{topic} (exit {code}):\n{text[:3000]}")
     assert not failures, "\n".join(failures)
 
 
