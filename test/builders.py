@@ -79,3 +79,9 @@ def runtime_topic_table(path: Path | None = None) -> dict[str, dict[str, object]
             "publishers": nodes(publisher), "subscribers": nodes(subscribers)}
     return table
 
+
+
+# The allow-list of the planner tests whose policies are pi* and one contingency policy named
+# pi1 (the planner's default lists the recommended controller's: pi_star, pi1_rbinit,
+# pi2_rbinit).
+PI1_LISTED = ["pi_star:optimal", "pi1:contingency"]

@@ -9,6 +9,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+from builders import PI1_LISTED
 
 from contingency_ros.checkpoint import load_checkpoint
 from contingency_ros.ros import topics
@@ -22,7 +23,6 @@ from contingency_ros.ros.planner_policies import (
     checkpoint_decoder,
 )
 from contingency_ros.ros.registry import (
-    DEFAULT_POLICIES,
     INACTIVE,
     USABLE,
     PolicyList,
@@ -38,7 +38,7 @@ DEACTIVATING, INACTIVE_ID, ACTIVATING = 14, 2, 13    # lifecycle_msgs/State ids
 @pytest.fixture
 def tracker(scenario: Scenario) -> PolicyTracker:
     registry = PolicyRegistry(0.75, checkpoint_decoder(scenario, False),
-                              PolicyList.parse(DEFAULT_POLICIES))
+                              PolicyList.parse(PI1_LISTED))
     return PolicyTracker(registry, 1 << 20, len(scenario.ego.accelerations_mps2))
 
 

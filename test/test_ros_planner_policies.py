@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from builders import PI1_LISTED
 
 from contingency_ros.checkpoint import load_checkpoint
 from contingency_ros.ros import topics
@@ -24,7 +25,6 @@ from contingency_ros.ros.planner_policies import (
     checkpoint_decoder,
 )
 from contingency_ros.ros.registry import (
-    DEFAULT_POLICIES,
     NO_DESCRIPTION,
     USABLE,
     PolicyList,
@@ -41,7 +41,7 @@ A, B = "0123456789abcdef", "fedcba9876543210"
 @pytest.fixture
 def tracker(scenario: Scenario) -> PolicyTracker:
     registry = PolicyRegistry(LEASE_S, checkpoint_decoder(scenario, False),
-                              PolicyList.parse(DEFAULT_POLICIES))
+                              PolicyList.parse(PI1_LISTED))
     return PolicyTracker(registry, 1 << 20, len(scenario.ego.accelerations_mps2))
 
 

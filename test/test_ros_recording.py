@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from builders import PI1_LISTED
 from rclpy.serialization import deserialize_message
 
 from contingency_ros.bag import naming
@@ -115,7 +116,7 @@ def test_first_bag_holds_every_topic_from_decision_zero(tmp_path: Path) -> None:
     try:
         nodes.start("sim_node", "sim_node", {"episodes": 2, "seed": 6, "min_usable_policies": 2,
                                              "wait_for_recorder": "recorder_node"})
-        nodes.start("planner_node", "planner_node")
+        nodes.start("planner_node", "planner_node", {"policies": PI1_LISTED})
         nodes.start("policy_node", "policy_pi_star", {
             "policy_name": "pi_star", "role": "optimal", "checkpoint": str(models / "pi_star")})
         nodes.start("policy_node", "policy_pi1", {

@@ -7,9 +7,12 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
+from pathlib import Path
 from typing import Any
 
 import pytest
+import yaml
+from builders import PI1_LISTED
 
 from contingency_ros.ros.registry import (
     DEFAULT_POLICIES,
@@ -27,6 +30,8 @@ from contingency_ros.ros.registry import (
     PolicySpec,
     served_distrust,
 )
+
+REPO = Path(__file__).resolve().parents[1]
 
 LEASE_S = 0.75
 OLD, NEW = "a" * 64, "b" * 64          # weights digests
@@ -287,9 +292,19 @@ def test_policy_entries_parse() -> None:
     assert PolicySpec.parse(" pi1 : contingency : ABCDEF01 ") == PolicySpec(
         "pi1", "contingency", "abcdef01")
     assert str(PolicySpec("pi1", "contingency", "abcdef01")) == "pi1:contingency:abcdef01"
-    listed = PolicyList.parse(DEFAULT_POLICIES)
+    listed = PolicyList.parse(PI1_LISTED)
     assert listed.admits("pi_star") and listed.admits("pi1") and not listed.admits("rogue")
     assert str(listed) == "pi_star:optimal, pi1:contingency"
+
+
+def test_the_default_allow_list_is_the_default_stacks() -> None:
+    """A planner_node started without a params file admits the recommended controller's
+    policies, as config/stack.yaml lists them, and nothing else."""
+    stack = yaml.safe_load((REPO / "config" / "stack.yaml").read_text())
+    assert list(DEFAULT_POLICIES) == stack["planner_node"]["ros__parameters"]["policies"]
+    listed = PolicyList.parse(DEFAULT_POLICIES)
+    assert [listed.admits(n) for n in ("pi_star", "pi1_rbinit", "pi2_rbinit", "pi1")] == [
+        True, True, True, False]
     assert PolicyList.parse(["pi1:other"], allow_unlisted=True).admits("rogue")
 
 
@@ -312,7 +327,7 @@ def test_a_policy_listed_twice_is_refused() -> None:
 
 
 def test_unlisted_policies_are_not_admitted_and_reported_once_while_present() -> None:
-    reg = PolicyRegistry(LEASE_S, decode, PolicyList.parse(DEFAULT_POLICIES))
+    reg = PolicyRegistry(LEASE_S, decode, PolicyList.parse(PI1_LISTED))
     with pytest.raises(KeyError):
         reg.add("rogue")
     assert reg.note_unlisted(["rogue", "pi1"]) == ["rogue"]

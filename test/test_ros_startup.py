@@ -13,6 +13,8 @@ from __future__ import annotations
 from collections.abc import Callable
 from pathlib import Path
 
+from builders import PI1_LISTED
+
 from contingency_ros.ros import topics
 from contingency_testing.stack import NodeSet, Probe, write_checkpoints
 
@@ -48,7 +50,7 @@ def test_autostart_waits_until_the_planner_lists_usable_policies(tmp_path: Path)
     try:
         nodes.start("sim_node", "sim_node", {"episodes": 2, "seed": 4,
                                              "min_usable_policies": 2})
-        nodes.start("planner_node", "planner_node")
+        nodes.start("planner_node", "planner_node", {"policies": PI1_LISTED})
         # The planner is up (it publishes /planner/command and its empty policy list)...
         assert probe.wait(lambda: m.count_publishers(topics.COMMAND) >= 1
                           and m.policies is not None and m.usable_policies() == [], 90.0,

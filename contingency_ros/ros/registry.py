@@ -82,10 +82,11 @@ class PolicyListError(ValueError):
 
 _DIGEST_PREFIX = re.compile(r"^[0-9a-f]{8,64}$")
 POLICY_ENTRY_FORMAT = "name:role[:sha256prefix]"
-# The planner's own default, for a planner_node started without a params file: pi* and one
-# contingency policy named pi1. config/stack.yaml and config/paper_pair.yaml set their own list
-# (pi_star, pi1_rbinit[, pi2_rbinit]: each policy named after the checkpoint it serves).
-DEFAULT_POLICIES = ("pi_star:optimal", "pi1:contingency")
+# The planner's own default, for a planner_node started without a params file: the recommended
+# controller's policies, as config/stack.yaml lists them (each named after the checkpoint it
+# serves: models/pi_star, models/pi1_rbinit, models/pi2_rbinit). config/paper_pair.yaml sets the
+# paper's pair.
+DEFAULT_POLICIES = ("pi_star:optimal", "pi1_rbinit:contingency", "pi2_rbinit:contingency")
 
 
 @dataclass(frozen=True)
