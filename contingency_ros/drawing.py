@@ -24,7 +24,7 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Circle, Patch, Polygon, Rectangle
 
 from .geometry import rectangle_corners
-from .occlusion import line_of_sight
+from .perception import Perception
 from .simulator import AGGRESSIVE, COOPERATIVE, SimState, Simulator
 
 EGO_COLOUR = "#1f5fbf"
@@ -125,27 +125,25 @@ def _draw_sensing(ax: Axes, sim: Simulator, ex: float, ey: float,
                   view: tuple[float, float, float, float],
                   handles: list[Patch | Line2D]) -> None:
     """The scenario's occluders, and which stretch of the oncoming lane's centre line the ego
-    at (ex, ey) sees (within the sensing range, in its line of sight); nothing where the
-    sensors see everything."""
-    cfg = sim.scenario.perception
-    if cfg.sensing_range_m is None and not cfg.occluders:
+    at (ex, ey) sees (``Perception.covers``); nothing where the sensors see everything."""
+    perception = Perception(sim)
+    if not perception.limited:
         return
-    for k, occluder in enumerate(cfg.occluders):
+    cfg = sim.scenario.perception
+    for occluder in cfg.occluders:
         ax.add_patch(Polygon(np.asarray(occluder.polygon_m)[:-1], closed=True,
                              facecolor=OCCLUDER_COLOUR, edgecolor="black", linewidth=0.8,
                              zorder=4))
-        if k == 0:
-            handles.append(Patch(facecolor=OCCLUDER_COLOUR, edgecolor="black",
-                                 label="occluder (" + ", ".join(
-                                     o.name for o in cfg.occluders) + ")"))
+    if cfg.occluders:
+        handles.append(Patch(facecolor=OCCLUDER_COLOUR, edgecolor="black",
+                             label="occluder (" + ", ".join(o.name for o in cfg.occluders)
+                             + ")"))
     _, _, y_min, y_max = view
     lane_x = sim.path.target_lane_x_m
     ys = np.arange(y_min, y_max + 0.25, 0.25)
-    tx, ty = np.full((1, ys.size), lane_x), ys[None, :]
-    seen = line_of_sight(np.array([ex]), np.array([ey]), tx, ty,
-                         [o.polygon_m for o in cfg.occluders])[0]
+    seen = perception.covers(np.array([ex]), np.array([ey]), np.full((1, ys.size), lane_x),
+                             ys[None, :])[0]
     if cfg.sensing_range_m is not None:
-        seen &= np.hypot(lane_x - ex, ys - ey) <= cfg.sensing_range_m
         ax.add_patch(Circle((ex, ey), cfg.sensing_range_m, fill=False, edgecolor=SEEN_COLOUR,
                             linestyle=(0, (3, 3)), linewidth=0.9, zorder=4))
     for flag, colour, style in ((True, SEEN_COLOUR, "-"), (False, UNSEEN_COLOUR, ":")):

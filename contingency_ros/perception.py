@@ -139,15 +139,27 @@ class Perception:
             d += rng.normal(0.0, 1.0, d.shape) * self.position_noise_std_m
             v = np.maximum(0.0, v + rng.normal(0.0, 1.0, v.shape) * self.speed_noise_std_mps)
         present = np.ones(d.shape, dtype=bool)
-        if self.sensing_range_m is not None or self.occluders:
+        if self.limited:
             ex, ey, _ = self.path.pose(state.ego_s_m)
             tx, ty = self.path.target_centre(state.target_d_m.reshape(-1))
-            tx, ty = tx.reshape(d.shape), ty.reshape(d.shape)
-            if self.sensing_range_m is not None:
-                present = np.hypot(tx - ex[:, None], ty - ey[:, None]) <= self.sensing_range_m
-            if self.occluders:
-                present &= line_of_sight(ex, ey, tx, ty, self.occluders)
+            present = self.covers(ex, ey, tx.reshape(d.shape), ty.reshape(d.shape))
         return d, v, present
+
+    @property
+    def limited(self) -> bool:
+        """Whether the sensors can miss a target (a sensing range or occluders)."""
+        return self.sensing_range_m is not None or bool(self.occluders)
+
+    def covers(self, ex: FloatArray, ey: FloatArray, tx: FloatArray, ty: FloatArray,
+               ) -> NDArray[np.bool_]:
+        """Which points (tx, ty) [B, N] the sensors of the ego at (ex, ey) [B] reach: within
+        the sensing range and in the line of sight past every occluder."""
+        seen = np.ones(np.shape(tx), dtype=bool)
+        if self.sensing_range_m is not None:
+            seen = np.hypot(tx - ex[:, None], ty - ey[:, None]) <= self.sensing_range_m
+        if self.occluders:
+            seen &= line_of_sight(ex, ey, tx, ty, self.occluders)
+        return seen
 
     def sense(self, state: SimState, rng: np.random.Generator | None, episode: int = 0,
               applied_accel_mps2: float = 0.0) -> PerceivedScene:

@@ -281,6 +281,8 @@ def _check_cross_fields(s: Scenario) -> None:
 
 def _check_occluders(s: Scenario) -> None:
     """Each occluder a simple closed polygon that leaves the ego's path free."""
+    if not s.perception.occluders:
+        return
     from .geometry import EgoPath
     from .occlusion import inside, polygon_problem
 

@@ -32,7 +32,7 @@ from contingency_ros.evaluation import (
     canonical_controller,
     canonical_result,
 )
-from contingency_ros.scenario import load_scenario
+from contingency_ros.scenario import load_scenario, parse_overrides
 from contingency_ros.world_conditions import (
     SENSING_CONDITIONS,
     SUMO_CONDITION,
@@ -414,14 +414,6 @@ def worlds(_: str) -> str:
     return "\n".join(rows)
 
 
-def _sensing_range_m(c: WorldCondition) -> float | None:
-    for o in c.world_overrides:
-        key, _, value = o.partition("=")
-        if key == "perception.sensing_range_m":
-            return float(value)
-    return None
-
-
 def _safest_in_every_run(result: dict[str, Any]) -> list[str]:
     """The runs in which some deployable controller succeeds more often than the project's."""
     beaten = []
@@ -447,7 +439,7 @@ def sensing(_: str) -> str:
         mine = result["aggregate"][PROJECT]["success_rate"]["mean"]
         runs = per_run(result, PROJECT)
         lowest = min(runs)
-        r = _sensing_range_m(c)
+        r = parse_overrides(c.world_overrides).get("perception.sensing_range_m")
         if r is not None and r < SENSING_TARGET_MIN_RANGE_M:
             verdict = f"– (below {SENSING_TARGET_MIN_RANGE_M:g} m)"
         else:

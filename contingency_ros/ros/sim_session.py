@@ -117,7 +117,6 @@ class SimSession:
     now; the node sets it from its publishers' subscription counts.
     """
 
-
     def __init__(self, world: World, model: Scenario, scenario: Scenario,
                  params: SimParameters) -> None:
         self.world = world
