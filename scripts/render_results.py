@@ -607,9 +607,12 @@ def bench_time_row(result: dict[str, Any], pomcp_configs: list[int]) -> str:
     """The wall-time target is for bench/baselines.py's defaults; a run with other POMCP
     episode counts reports its time without a verdict."""
     limit = f"≤ {BASELINE_BENCH_LIMIT_S // 60} min"
-    if pomcp_configs != list(BENCH_DEFAULT_POMCP_CONFIGS):
-        return (f"| `bench/baselines.py` with its defaults {limit} | this run (POMCP on "
-                f"{', '.join(map(str, pomcp_configs))} configurations per seed, not the "
+    changed = result.get("overrides") or []
+    if pomcp_configs != list(BENCH_DEFAULT_POMCP_CONFIGS) or changed:
+        how = (f"POMCP on {', '.join(map(str, pomcp_configs))} configurations per seed"
+               if pomcp_configs != list(BENCH_DEFAULT_POMCP_CONFIGS)
+               else "with " + ", ".join(changed))
+        return (f"| `bench/baselines.py` with its defaults {limit} | this run ({how}, not the "
                 f"defaults): {result['elapsed_s']} s | — |")
     met = "yes" if result["elapsed_s"] <= BASELINE_BENCH_LIMIT_S else "**no**"
     return (f"| `bench/baselines.py` with its defaults {limit} | {result['elapsed_s']} s | "
